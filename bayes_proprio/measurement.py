@@ -104,6 +104,7 @@ class MeasurementModel:
         self._noise_cache: dict = {}
         self._offsets = np.abs([c.offset for c in self.design.cables])
         self._default_sens = np.diag([c.unloaded_length / c.axial_stiffness for c in self.design.cables])
+        self._G = np.vstack([self._default_sens, self._J_T])  # [dDelta/dT ; dW^in/dT], rows 0..n_cab refreshed per call
 
     # ------------------------------------------------------------------ layout
     def streams(self, streams: Sequence[str] | None = None) -> tuple[str, ...]:
@@ -216,41 +217,53 @@ class MeasurementModel:
         """
         nm = self.noise_model
         nc = self.chain.n_cables
-        streams = self.streams(streams)
-        key = (streams, max(int(n_ft), 1), max(int(n_encoder), 1))
+        # the hot path (one call per filter update): everything that depends only on the blocks
+        # and the sample counts is cached, the blocks are validated once per key
+        key = (None if streams is None else tuple(streams), max(int(n_ft), 1), max(int(n_encoder), 1))
         cached = self._noise_cache.get(key)
         if cached is None:
-            sensor = np.zeros((nc + 6, nc + 6))
-            model = np.zeros((nc + 6, nc + 6))
-            sensor[:nc, :nc] = np.eye(nc) * nm.encoder_std**2 / key[2]
-            model[:nc, :nc] = np.eye(nc) * nm.model_displacement_std**2
-            sensor[nc:, nc:] = np.diag(np.asarray(nm.ft_std, float) ** 2) / key[1]
-            # the decoupled force is measured directly: its small model error stays white
-            sensor[nc:nc + 3, nc:nc + 3] += np.eye(3) * nm.model_force_std**2
-            model[nc + 3:, nc + 3:] = np.eye(3) * nm.model_moment_std**2
-            idx = {"displacement": np.arange(nc), "force": np.arange(nc, nc + 3), "moment": np.arange(nc + 3, nc + 6)}
-            sel = np.concatenate([idx[s] for s in streams])
-            cached = (sensor[np.ix_(sel, sel)], model[np.ix_(sel, sel)], sel)
-            self._noise_cache[key] = cached
-        sensor, model, sel = cached
-        if displacement_per_tension is None:
-            displacement_per_tension = self._default_sens
-        G = np.vstack([np.asarray(displacement_per_tension, float), self._J_T])[sel]
-        M = model.copy()
-        if displacement is not None and "displacement" in streams and nm.model_displacement_rel > 0:
-            # the displacement block comes first when present
-            M[:nc, :nc] += np.diag((nm.model_displacement_rel * np.asarray(displacement, float)) ** 2)
-        if "moment" in streams and (tensions is not None or force is not None):
+            cached = self._noise_cache[key] = self._noise_blocks(self.streams(streams), key[1], key[2])
+        sensor, model, sel, has_disp, j_moment = cached
+        G = self._G
+        G[:nc] = self._default_sens if displacement_per_tension is None else displacement_per_tension
+        Gs = G[sel]
+        white = sensor + nm.tension_std**2 * (Gs @ Gs.T)
+        # the state-dependent model errors: proportional displacement error and the moment's
+        # error from the cable offsets and the contact point (diagonal)
+        extra = np.zeros(len(sel))
+        if displacement is not None and has_disp and nm.model_displacement_rel > 0:
+            extra[:nc] = (nm.model_displacement_rel * np.asarray(displacement, float)) ** 2
+        if j_moment >= 0 and (tensions is not None or force is not None):
             var = 0.0
             if tensions is not None:
                 var += (nm.model_offset_rel * float(np.maximum(tensions, 0) @ self._offsets)) ** 2
             if force is not None:
                 var += (nm.model_contact_position_std * float(np.linalg.norm(force))) ** 2
-            j = sum(nc if s_ == "displacement" else 3 for s_ in streams[: streams.index("moment")])
-            M[j:j + 3, j:j + 3] += np.eye(3) * var
-        white = sensor + nm.tension_std**2 * (G @ G.T)
+            extra[j_moment:j_moment + 3] = var
+        M = model.copy()
+        M.flat[:: len(sel) + 1] += extra
         R = white + float(model_scale) * M
         return (R, white + M) if also_white else R
+
+    def _noise_blocks(self, streams: tuple[str, ...], n_ft: int, n_encoder: int):
+        """The parts of :meth:`noise` fixed by the blocks and the sample counts: sensor and
+        constant model-error covariances, the selected rows, and where the blocks start."""
+        nm = self.noise_model
+        nc = self.chain.n_cables
+        sensor = np.zeros((nc + 6, nc + 6))
+        model = np.zeros((nc + 6, nc + 6))
+        sensor[:nc, :nc] = np.eye(nc) * nm.encoder_std**2 / n_encoder
+        model[:nc, :nc] = np.eye(nc) * nm.model_displacement_std**2
+        sensor[nc:, nc:] = np.diag(np.asarray(nm.ft_std, float) ** 2) / n_ft
+        # the decoupled force is measured directly: its small model error stays white
+        sensor[nc:nc + 3, nc:nc + 3] += np.eye(3) * nm.model_force_std**2
+        model[nc + 3:, nc + 3:] = np.eye(3) * nm.model_moment_std**2
+        idx = {"displacement": np.arange(nc), "force": np.arange(nc, nc + 3), "moment": np.arange(nc + 3, nc + 6)}
+        sel = np.concatenate([idx[s] for s in streams])
+        # the displacement block comes first when present
+        j_moment = (sum(nc if s_ == "displacement" else 3 for s_ in streams[: streams.index("moment")])
+                    if "moment" in streams else -1)
+        return sensor[np.ix_(sel, sel)], model[np.ix_(sel, sel)], sel, "displacement" in streams, j_moment
 
     def tension_sensitivity(self, batch: ChainBatch, tensions: np.ndarray, x: np.ndarray, row: int = 0,
                             in_contact: bool = True, step: float = 1e-3) -> np.ndarray:

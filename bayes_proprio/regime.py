@@ -47,15 +47,18 @@ class Regime:
         code = np.array([int(c) for c in self.cables], dtype=np.int8)
         code.setflags(write=False)
         object.__setattr__(self, "_code", code)
+        # what the filters ask of every regime at every update, computed once per regime
+        pinned = np.where(np.abs(code) == 1, code.astype(float), np.nan)
+        pinned.setflags(write=False)
+        object.__setattr__(self, "_pinned", pinned)
 
     @property
     def sliding(self) -> np.ndarray:
         return np.abs(self._code) == 1
 
     def pinned_eta(self) -> np.ndarray:
-        """+1 / -1 for sliding cables, NaN where ``eta`` is free (stuck or slack)."""
-        c = self._code
-        return np.where(np.abs(c) == 1, c.astype(float), np.nan)
+        """+1 / -1 for sliding cables, NaN where ``eta`` is free (stuck or slack); read-only."""
+        return self._pinned
 
     def code(self) -> np.ndarray:
         """Integer code per cable (for session files and plots): the CableRegime values (read-only)."""
@@ -98,6 +101,8 @@ class RegimeDetector:
         self._contact = ContactMode.NONE
         self._reset_pending = False
         self.reset_count = 0
+        self._last: Regime | None = None
+        self._last_key: tuple | None = None
 
     def update_displacement(self, t: float, d: np.ndarray) -> None:
         d = np.asarray(d, float)
@@ -159,4 +164,7 @@ class RegimeDetector:
     def current(self) -> Regime:
         """The regime now; a detected reciprocating reset is reported once."""
         reset, self._reset_pending = self._reset_pending, False
-        return Regime(tuple(self._state), self._contact, reset)
+        key = (tuple(self._state), self._contact, reset)
+        if self._last is None or key != self._last_key:  # an unchanged regime is the same object
+            self._last, self._last_key = Regime(*key), key
+        return self._last

@@ -3,7 +3,8 @@
 * ``ukf_per_s`` / ``ekf_per_s`` - measurement updates per second of wall time while the online
   estimator processes a multi-rate stream (7 kHz F/T, 1.6 kHz tension, 1 kHz encoder; one update
   per tension sample, 13 sigma points and two sensitivity rows per UKF update in one compiled
-  solve); the time includes ingesting every sample;
+  solve); the time includes ingesting every sample; the median of three runs (all in
+  ``*_runs_per_s``);
 * ``baseline_per_s`` - Algorithm 1 estimates per second (global bracketing over ``s_c``);
 * ``reference_ukf_per_s`` - filterpy's plain ``UnscentedKalmanFilter`` calling the NumPy
   reference model once per sigma point, for comparison.
@@ -64,14 +65,18 @@ def run(quick: bool = False) -> dict:
     duration = 0.5 if quick else 3.0
     samples, truth = synthetic_stream(design, duration)
     fig: dict = {"quick": quick, "machine": machine(), "duration_s": duration}
+    repeats = 1 if quick else 3
     for kind in ("ukf", "ekf"):
         warm = OnlineEstimator(design, kind=kind, side=-1.0)
         list(warm.run(samples))  # compile every code path (onset, baseline) before timing
-        est = OnlineEstimator(design, kind=kind, side=-1.0, chain=warm.chain)
-        t0 = time.perf_counter()
-        n = sum(1 for _ in est.run(samples))
-        dt = time.perf_counter() - t0
-        fig[f"{kind}_per_s"] = est.counters.updates / dt
+        rates = []
+        for _ in range(repeats):  # the median of a few runs: one stray process does not decide it
+            est = OnlineEstimator(design, kind=kind, side=-1.0, chain=warm.chain)
+            t0 = time.perf_counter()
+            n = sum(1 for _ in est.run(samples))
+            rates.append(est.counters.updates / (time.perf_counter() - t0))
+        fig[f"{kind}_per_s"] = float(np.median(rates))
+        fig[f"{kind}_runs_per_s"] = rates
         fig[f"{kind}_estimates"] = n
     # Algorithm 1 on contact states of the session
     mm = MeasurementModel(ChainModel(design), side=-1.0)

@@ -7,7 +7,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from bayes_proprio import GRAM_FORCE_N
 from bayes_proprio.filters.online import NISMonitor, OnlineEstimator
-from bayes_proprio.filters.safeguards import guard_positive_definite, symmetrize
+from bayes_proprio.filters.safeguards import guard_positive_definite, guarded_cholesky, symmetrize
 from bayes_proprio.filters.ukf import BatchedUKF
 from bayes_proprio.samples import Sample, Stream
 
@@ -94,6 +94,33 @@ def test_batched_ukf_equals_filterpy_ukf():
     np.testing.assert_allclose(ours.P, ref.P, atol=1e-12)
 
 
+@pytest.mark.parametrize("pd_floor", [None, 1e-12])
+def test_batched_ukf_equals_filterpy_ukf_with_the_guard(pd_floor):
+    """With the positive-definiteness guard on, the sigma points come from the guard's Cholesky
+    factor: still filterpy's points and filterpy's update, on a 6-state (the NCR's) covariance."""
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 6))
+    P = A @ A.T + 0.1 * np.eye(6)
+    x = rng.normal(size=6)
+
+    def hx(s):
+        return np.array([s[0] * s[3] + np.sin(s[4]), s[1] ** 2 - s[5], s[2] + 0.1 * s[3] ** 3])
+
+    ref = UnscentedKalmanFilter(6, 3, 1.0, hx, lambda v, dt: v, MerweScaledSigmaPoints(6, 0.5, 2.0, 0.0))
+    ours = BatchedUKF(6, alpha=0.5, beta=2.0, kappa=0.0, symmetrize_cov=False, pd_floor=pd_floor)
+    for f in (ref, ours):
+        f.x, f.P = x.copy(), P.copy()
+    np.testing.assert_allclose(ours.sigma_points(), ref.points_fn.sigma_points(x, P), atol=1e-12)
+    R = np.diag([0.01, 0.02, 0.03])
+    z = np.array([0.3, -0.2, 0.5])
+    ref.Q = np.zeros((6, 6))
+    ref.predict()
+    ref.update(z, R=R)
+    ours.update_batched(z, R, lambda S: np.array([hx(s) for s in S]))
+    np.testing.assert_allclose(ours.x, ref.x, atol=1e-10)
+    np.testing.assert_allclose(ours.P, ref.P, atol=1e-10)
+
+
 def test_safeguards():
     A = np.array([[1.0, 0.2], [0.2000001, 1.0]])
     np.testing.assert_array_equal(symmetrize(A), symmetrize(A).T)
@@ -102,6 +129,10 @@ def test_safeguards():
     assert hit and np.min(np.linalg.eigvalsh(fixed)) >= 1e-9 - 1e-15
     good, hit = guard_positive_definite(np.eye(2), 1e-9)
     assert not hit and np.array_equal(good, np.eye(2))
+    # the factor the sigma points use is a square root of the guarded covariance in both branches
+    for M in (bad, np.array([[4.0, 1.0], [1.0, 3.0]])):
+        Pg, L, _ = guarded_cholesky(M, 1e-9)
+        np.testing.assert_allclose(L @ L.T, Pg, atol=1e-12)
 
 
 def test_nis_monitor_bounds():

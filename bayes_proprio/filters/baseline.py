@@ -64,7 +64,10 @@ class Algorithm1:
     grid : int
         Grid points over the backbone for the global bracketing.
     zoom : int, rounds : int
-        Points per zoom round and number of rounds.
+        Points per zoom round and number of rounds (default 5 and 2: the bracket shrinks from
+        the grid step to a quarter of it, and the parabola through the last three points does
+        the rest; a third round changed the s_c error on the twin's scenarios by < 0.03 mm and
+        cost a quarter of the solves).
     candidates : int
         How many local minima of the grid are zoomed (in the same batches).
     tol : float
@@ -75,7 +78,7 @@ class Algorithm1:
     """
 
     def __init__(self, model: MeasurementModel, use_torques: bool = False, grid: int = 12, zoom: int = 5,
-                 rounds: int = 3, threshold_sigma: float = 5.0, candidates: int = 2, tol: float = 1e-7):
+                 rounds: int = 2, threshold_sigma: float = 5.0, candidates: int = 2, tol: float = 1e-7):
         # its own chain: a search tolerance of 1e-7 (displacements to ~1e-7 mm, far below the
         # encoder's 1e-4 mm) and a Jacobian cache that the search's jumps along the backbone do
         # not share with a filter's sigma points

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["guard_positive_definite", "symmetrize"]
+__all__ = ["guard_positive_definite", "guarded_cholesky", "symmetrize"]
 
 
 def symmetrize(P: np.ndarray) -> np.ndarray:
@@ -21,14 +21,23 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
 
 def guard_positive_definite(P: np.ndarray, floor: float = 1e-12) -> tuple[np.ndarray, bool]:
     """``P`` with its eigenvalues clipped at ``floor``; also whether anything was clipped."""
+    P, _, hit = guarded_cholesky(P, floor)
+    return P, hit
+
+
+def guarded_cholesky(P: np.ndarray, floor: float = 1e-12) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The guard of :func:`guard_positive_definite` and a square root ``L`` of the guarded
+    ``P`` (``L L^T = P``: the lower Cholesky factor, or ``V sqrt(w)`` from the eigenvalues where
+    the guard had to look at them), so that a caller that needs the factor (the sigma points)
+    does not factorise twice; also whether anything was clipped."""
     P = symmetrize(P)
     try:
-        np.linalg.cholesky(P)
+        L = np.linalg.cholesky(P)
         if np.min(np.diag(P)) >= floor:
-            return P, False
+            return P, L, False
     except np.linalg.LinAlgError:
         pass
     w, V = np.linalg.eigh(P)
-    if np.all(w >= floor):
-        return P, False
-    return (V * np.maximum(w, floor)) @ V.T, True
+    hit = bool(np.any(w < floor))
+    S = V * np.sqrt(np.maximum(w, floor))
+    return (S @ S.T if hit else P), S, hit

@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
 
-from .safeguards import guard_positive_definite, symmetrize
+from .safeguards import guarded_cholesky, symmetrize
 
 __all__ = ["BatchedUKF"]
 
@@ -52,11 +52,21 @@ class BatchedUKF(UnscentedKalmanFilter):
         self.pd_guard_hits = 0
 
     def sigma_points(self) -> np.ndarray:
-        """Sigma points of the current ``(x, P)``, shape (2n + 1, n)."""
-        if self.pd_floor is not None:
-            self.P, hit = guard_positive_definite(self.P, self.pd_floor)
-            self.pd_guard_hits += int(hit)
-        return self.points_fn.sigma_points(self.x, self.P)
+        """Sigma points of the current ``(x, P)``, shape (2n + 1, n).
+
+        filterpy's ``MerweScaledSigmaPoints.sigma_points`` (``x``, then ``x +- U_k`` with
+        ``U^T U = (n + lambda) P``), written with the square root ``L`` of ``P`` that the
+        positive-definiteness guard has already computed (``U_k = sqrt(n + lambda) L[:, k]``),
+        so ``P`` is factorised once per update (tests/test_filters.py checks it against filterpy).
+        """
+        if self.pd_floor is None:
+            return self.points_fn.sigma_points(self.x, self.P)
+        self.P, L, hit = guarded_cholesky(self.P, self.pd_floor)
+        self.pd_guard_hits += int(hit)
+        pts = self.points_fn
+        n = self._dim_x
+        U = np.sqrt(pts.alpha**2 * (n + pts.kappa)) * L.T  # n + lambda = alpha^2 (n + kappa)
+        return np.concatenate([self.x[None], self.x + U, self.x - U])
 
     def update_batched(self, z: np.ndarray, R: np.ndarray, hx_batch: Callable[[np.ndarray], np.ndarray],
                        sigmas: np.ndarray | None = None) -> bool:
