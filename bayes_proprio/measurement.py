@@ -50,7 +50,8 @@ class NoiseModel:
     model_force_std : float  model error of the contact force [N]
     model_moment_std : float  model error of the contact moment [N*mm]
     model_offset_rel : float  relative uncertainty of the cable offsets [-]: the decoupled moment
-        errs by ``T d`` times it (the cables' own moments are removed with the design's offsets)
+        errs by ``T d`` times it (the cables' own moments are removed with the design's offsets);
+        also the prior of their online calibration (:mod:`bayes_proprio.filters.offsets`)
     model_contact_position_std : float  uncertainty of the contact point in space from the
         model's shape error [mm]: the moment errs by ``|F|`` times it
     model_correlation_s : float  correlation time of the model's error [s].  A design error is
@@ -87,10 +88,14 @@ class MeasurementModel:
         Surface side of the contact point (+1 pulling contact, -1 pushing; see
         :class:`~bayes_proprio.mechanics.chain.Contact`).
     noise : NoiseModel
+    offset_std : ndarray (n_cab,), optional
+        Standard deviation of every cable offset [mm] for the moment's model error; default
+        ``NoiseModel.model_offset_rel`` times the offsets (a calibration gives its own,
+        :class:`~bayes_proprio.filters.offsets.OffsetSelfCalibration`).
     """
 
     def __init__(self, chain: ChainModel, use_torques: bool = True, side: float = -1.0,
-                 noise: NoiseModel | None = None):
+                 noise: NoiseModel | None = None, offset_std: np.ndarray | None = None):
         self.chain = chain
         self.design = chain.design
         self.layout = StateLayout(chain.n_cables, chain.length)
@@ -103,6 +108,8 @@ class MeasurementModel:
         self._steps = np.concatenate([[1e-3] * 3, [1e-2], [1e-3] * chain.n_cables])
         self._noise_cache: dict = {}
         self._offsets = np.abs([c.offset for c in self.design.cables])
+        self.offset_std = (self.noise_model.model_offset_rel * self._offsets if offset_std is None
+                           else np.asarray(offset_std, float).reshape(chain.n_cables))
         self._default_sens = np.diag([c.unloaded_length / c.axial_stiffness for c in self.design.cables])
         self._G = np.vstack([self._default_sens, self._J_T])  # [dDelta/dT ; dW^in/dT], rows 0..n_cab refreshed per call
 
@@ -236,7 +243,7 @@ class MeasurementModel:
         if j_moment >= 0 and (tensions is not None or force is not None):
             var = 0.0
             if tensions is not None:
-                var += (nm.model_offset_rel * float(np.maximum(tensions, 0) @ self._offsets)) ** 2
+                var += float(np.maximum(tensions, 0) @ self.offset_std) ** 2
             if force is not None:
                 var += (nm.model_contact_position_std * float(np.linalg.norm(force))) ** 2
             extra[j_moment:j_moment + 3] = var

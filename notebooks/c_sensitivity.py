@@ -93,7 +93,9 @@ for key, sc in variants.items():
     tag = "nominal" if key[1] == 1.0 else f"{key[0]}={key[1]}"
     unique.setdefault(tag, (key, sc))
 specs = [RunSpec(i, sc) for i, (_, (_, sc)) in enumerate(unique.items())]
-batch = run_batch(specs, ("ukf",), workers=WORKERS, noise="matched")
+# the raw sensitivity: the online offset calibration (bayes_proprio.filters.offsets) is off, or
+# it would learn the offset error of the free bend before the contact and hide it
+batch = run_batch(specs, ("ukf",), workers=WORKERS, noise="matched", estimator_kw={"self_calibrate_offsets": False})
 by_tag = dict(zip(unique, batch.runs))
 
 

@@ -61,7 +61,9 @@ T_START = time.perf_counter()
 
 # %%
 specs = [RunSpec(i, load_scenario(name), duration_s=d) for i, (name, d) in enumerate(RUNS.items())]
-batch = run_batch(specs, ESTIMATORS, workers=WORKERS, keep_series=True)
+# the friction state's effect alone: the online offset calibration is off (with it the offset
+# error of the twin, which dominates s_c before the reset, is learnt in the free bend)
+batch = run_batch(specs, ESTIMATORS, workers=WORKERS, keep_series=True, estimator_kw={"self_calibrate_offsets": False})
 runs = {r.scenario: r for r in batch.runs}
 
 

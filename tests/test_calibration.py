@@ -241,8 +241,12 @@ force_n = [[1.8, 0.0, 0.0, 0.0], [2.5, -0.25, 0.0, 0.1], [4.0, -0.25, 0.0, 0.1],
     truth = Truth(tr.t, tr.contact_force @ res.design.ft_sensor.rotation, np.nan_to_num(tr.s_c), tr.in_contact,
                   tr.tip_pose[:, :3])
     m = {}
-    for name, design in (("nominal", load_preset("ncr_3p5mm")), ("calibrated", calibrated.design)):
-        est = list(OnlineEstimator(design, kind="ekf").run(ReplayDriver(path, speed=None)))
+    # the offline calibration's effect alone (the online offset calibration off), then the online
+    # one on the nominal design
+    for name, design, selfcal in (("nominal", load_preset("ncr_3p5mm"), False),
+                                  ("calibrated", calibrated.design, False),
+                                  ("nominal_selfcal", load_preset("ncr_3p5mm"), True)):
+        est = list(OnlineEstimator(design, kind="ekf", self_calibrate_offsets=selfcal).run(ReplayDriver(path, speed=None)))
         m[name] = accuracy(np.array([e.t for e in est]), np.array([e.mean for e in est]),
                            np.array([e.cov for e in est]), np.array([e.in_contact for e in est]),
                            np.array([e.tip_position for e in est]), truth)
@@ -252,6 +256,9 @@ force_n = [[1.8, 0.0, 0.0, 0.0], [2.5, -0.25, 0.0, 0.1], [4.0, -0.25, 0.0, 0.1],
     assert m["calibrated"]["s_c_err_mm"] < 0.7 * m["nominal"]["s_c_err_mm"], m
     assert m["calibrated"]["tip_err_all_mm"] < 0.7 * m["nominal"]["tip_err_all_mm"], m
     assert m["calibrated"]["force_err_g"] <= m["nominal"]["force_err_g"] + 0.05, m
+    # the offsets learnt from the free bend before the contact do most of what the offline
+    # calibration does for s_c (measured: 0.076 mm, against 0.107 calibrated offline)
+    assert m["nominal_selfcal"]["s_c_err_mm"] < 0.7 * m["nominal"]["s_c_err_mm"], m
 
 
 # ------------------------------------------------------------------------------ data that cannot identify

@@ -27,6 +27,10 @@ separates two contacts from one on an exactly known design (tests/test_filters.p
 single contacts against the twin.  From base sensing alone a second contact is hidden in the
 design error: the paper's equivalent single contact.
 
+Without contact the torque channels calibrate the cable offsets (:mod:`.offsets`); at every
+onset the estimator switches to the calibrated design (``self_calibrate_offsets``).  Against the
+twin this removes most of the ``s_c`` error a few-percent design error causes (bench accuracy).
+
 Flagged samples (NaN, saturated, malformed) are counted in :attr:`OnlineEstimator.counters` and
 skipped: they never crash the stream.
 """
@@ -48,6 +52,7 @@ from ..regime import Regime, RegimeDetector
 from ..samples import Sample, SampleFlag, Stream
 from .baseline import Algorithm1
 from .ekf import GuardedEKF
+from .offsets import OffsetSelfCalibration
 from .process import RegimeRandomWalk
 from .ukf import BatchedUKF
 
@@ -183,7 +188,8 @@ class OnlineEstimator:
                  noise: NoiseModel | None = None, process: dict | None = None, bias: np.ndarray | None = None,
                  contact_sigma: float = 6.0, onset_updates: int = 8, offset_updates: int = 16,
                  nis_window: int = 400, symmetrize_cov: bool = True, pd_floor: float | None = 1e-12,
-                 chain: ChainModel | None = None, s_c_std_floor: float = 0.4, nis_reference: str = "model"):
+                 chain: ChainModel | None = None, s_c_std_floor: float = 0.4, nis_reference: str = "model",
+                 self_calibrate_offsets: bool = True):
         if nis_reference not in ("model", "sensor"):
             raise ValueError(f"nis_reference = {nis_reference!r}; use 'model' or 'sensor'")
         self.nis_reference = nis_reference
@@ -229,6 +235,9 @@ class OnlineEstimator:
         self._model_scale = 1.0
         self.sensitivity_every = 10
         self.counters = Counters()
+        self.nominal_design = design
+        self.offset_calibration = (OffsetSelfCalibration(design, self.model.noise_model)
+                                   if self_calibrate_offsets and use_torques else None)
 
     # ------------------------------------------------------------------ streaming
     def run(self, samples: Iterable[Sample]) -> Iterator[Estimate]:
@@ -295,13 +304,21 @@ class OnlineEstimator:
             else:
                 self._below, self._above = self._below + 1, 0
             if not self.in_contact and self._above >= self.onset_updates:
-                self._onset(T, wc, self._last_disp)
+                self._onset(T, w_raw, self._last_disp)
+                wc = decouple(self.design, w_raw, self._tension, self.bias)  # the design may be calibrated now
                 updates.append("baseline-init")
             elif self.in_contact and self._below >= self.offset_updates:
                 self.in_contact = False
                 self.regime.contact_offset()
                 self.counters.offsets += 1
                 updates.append("offset")
+        cal = self.offset_calibration
+        if cal is not None and n_ft and not self.in_contact and self._above == 0:
+            # contact-free and below the contact threshold: the decoupled moment is what the
+            # nominal offsets missed (decoupled with the nominal design, whatever is applied now)
+            wn = wc if self.design is self.nominal_design else decouple(self.nominal_design, w_raw, self._tension,
+                                                                        self.bias)
+            cal.add(wn[3:], self._tension, n_ft)
         regime = self.regime.current()
         x, P = self.process_model.predict(self.core.x, self.core.P, dt, regime, self.in_contact)
         self.core.x, self.core.P = x, P
@@ -349,7 +366,26 @@ class OnlineEstimator:
                         in_contact=self.in_contact, regime=regime, updates=tuple(updates), nis=nis, nis_dof=dof,
                         tip_position=tip, status=status if not self.nis_monitor.mismatch else status + ";nis-mismatch")
 
-    def _onset(self, T, wc, disp) -> None:
+    def apply_design(self, design: RobotDesign, offset_std: np.ndarray | None = None) -> None:
+        """Use ``design`` from now on (the chain, the measurement model, the decoupling and the
+        baseline), e.g. with calibrated offsets whose standard deviations [mm] are ``offset_std``."""
+        self.design = design
+        self.chain = ChainModel(design, tol=self.chain.tol, max_iterations=self.chain.max_iterations,
+                                max_contacts=self.chain.max_contacts)
+        self.model = MeasurementModel(self.chain, use_torques=self.model.use_torques, side=self.model.side,
+                                      noise=self.model.noise_model, offset_std=offset_std)
+        self.baseline = Algorithm1(self.model, use_torques=self.model.use_torques, threshold_sigma=0.0)
+        self._force_R1 = self.model.noise(("force",), n_ft=1)
+        self._force_info1 = np.linalg.inv(self._force_R1)
+        self._warm = None
+        self._sens = None
+
+    def _onset(self, T, w_raw, disp) -> None:
+        cal = self.offset_calibration
+        if cal is not None and cal.blocks:
+            # the offsets learnt without contact, from this contact on
+            self.apply_design(cal.calibrated_design(), cal.std)
+        wc = decouple(self.design, w_raw, self._tension, self.bias)
         mode = self.regime.contact_onset()
         eta = self.core.x[self.layout.eta]
         b = self.baseline.estimate(T, wc, disp, eta=eta)

@@ -1,0 +1,149 @@
+r"""Online self-calibration of the cable offsets from the torque channels without contact.
+
+The decoupling (:mod:`bayes_proprio.decoupling`) removes the cables' moment
+``M^in = sum_a (p_a x e_a) T_a`` with the exit points ``p_a = R (d_a, 0, 0) + p`` of the
+design's cable offsets ``d_a``.  Without contact the decoupled moment is what that removal
+missed; it is linear in the offsets' errors ``delta_a = d_a^true - d_a``:
+
+.. math::  M^C = \sum_a \big((R e_x) \times e_a\big)\, T_a\, \delta_a + v = A(T)\,\delta + v,
+
+so every contact-free F/T block is one linear measurement of ``delta``.  A Gaussian prior
+``delta ~ N(0, (prior_rel d)^2)`` and the blocks' noise ``v`` (F/T noise over the block and
+the tension noise through the decoupling) give the posterior in information form,
+
+.. math::  \Lambda = \Lambda_0 + \sum_k A_k^T V_k^{-1} A_k, \qquad
+           \eta = \sum_k A_k^T V_k^{-1} M^C_k, \qquad \hat\delta = \Lambda^{-1}\eta,
+
+(less the expected products of the tension noise, which is in both ``A`` and ``M^C``),
+with the posterior standard deviation of every offset kept above ``floor_rel d`` (what the
+F/T sensor's own calibration and unmodelled moments, e.g. the robot's weight, leave).  A cable
+that carries no tension contributes nothing, and its offset and uncertainty stay at the prior.
+
+Why it matters: against a twin whose design is a few percent off, the cable offsets dominate
+the error of ``s_c`` (bench accuracy, with each perturbation of the twin given to the estimator
+in turn: the offsets alone account for 0.6 of the 0.8 mm on the reciprocating reset and on a
+passive contact).  The moment arm enters the decoupled moment and the bending moment of every
+flexure, and a 2% error in it moves the line of action of a 0.25 N contact by a millimetre.
+
+The paper calibrates the offsets offline (Sec. III, :mod:`bayes_proprio.calibration.ft`); this
+does the same online from the free motion before a contact, and
+:class:`~.online.OnlineEstimator` applies it at every contact onset.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..design import RobotDesign
+from ..errors import InputError, ShapeError
+from ..measurement import NoiseModel
+
+__all__ = ["OffsetSelfCalibration"]
+
+
+class OffsetSelfCalibration:
+    """Bayesian linear regression of the cable offsets' errors on contact-free moments.
+
+    Parameters
+    ----------
+    design : RobotDesign
+        The nominal design (the offsets the decoupling uses).
+    noise : NoiseModel
+        F/T and tension noise.
+    prior_rel : float, optional
+        Prior standard deviation of every offset, relative to its magnitude [-] (default: the
+        noise model's ``model_offset_rel``, what the filter assumes without calibration).
+    floor_rel : float
+        Lower bound of the posterior standard deviation, relative [-] (default 0.005: on the
+        twin the calibrated offsets stay 0.1-0.6% off, from what the decoupling does not model).
+    min_tension_n : float
+        A cable enters the regression only above this tension [N] (default 0.2, ten times the
+        load cell's noise).  The measured tension is both the regressor and, through the
+        decoupling, part of the residual (errors in variables): the expected products of its
+        noise are removed from the normal equations, and near zero, where that noise would
+        dominate, a slack cable keeps its prior.
+    """
+
+    def __init__(self, design: RobotDesign, noise: NoiseModel | None = None, prior_rel: float | None = None,
+                 floor_rel: float = 0.005, min_tension_n: float = 0.2):
+        self.design = design
+        self.noise = noise or NoiseModel()
+        if prior_rel is None:
+            prior_rel = self.noise.model_offset_rel
+        if not (np.isfinite(prior_rel) and prior_rel > 0):
+            raise InputError(f"prior_rel = {prior_rel!r} must be a positive relative standard deviation")
+        if not (np.isfinite(floor_rel) and 0 <= floor_rel < prior_rel):
+            raise InputError(f"floor_rel = {floor_rel!r} must lie in [0, prior_rel = {prior_rel}): a floor "
+                             "above the prior would make the calibration less certain than no calibration")
+        self.prior_rel = float(prior_rel)
+        self.floor_rel = float(floor_rel)
+        self.min_tension_n = float(min_tension_n)
+        R = design.ft_sensor.rotation
+        dirs = np.array([c.exit_direction for c in design.cables]) @ R.T
+        # d M^in / d (d_a T_a): the moment of a unit pull per mm of offset, (3, n_cab)
+        self._dm = np.cross(R[:, 0], dirs).T
+        self._d = np.array([c.offset for c in design.cables], float)
+        self._J_m = np.vstack([np.cross(np.array([c.offset, 0.0, 0.0]) @ R.T + design.ft_sensor.offset, e)
+                               for c, e in zip(design.cables, dirs)]).T  # (3, n_cab): dM^in/dT
+        scale = np.maximum(np.abs(self._d), 1e-9)
+        self._info0 = np.diag(1.0 / (self.prior_rel * scale) ** 2)
+        self._floor_var = (self.floor_rel * scale) ** 2
+        self._Vi: dict[int, np.ndarray] = {}  # block noise information per F/T sample count
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every block (back to the prior)."""
+        n = self.design.n_cables
+        self._info = self._info0.copy()
+        self._vec = np.zeros(n)
+        self.blocks = 0
+
+    def add(self, moment: np.ndarray, tensions: np.ndarray, n_ft: int) -> None:
+        """One contact-free block: the decoupled moment (3,) [N*mm] (block mean over ``n_ft``
+        F/T samples, decoupled with the *nominal* design's offsets) and the tensions (n_cab,) [N]."""
+        m = np.asarray(moment, float)
+        T = np.asarray(tensions, float)
+        if m.shape != (3,) or T.shape != (self.design.n_cables,):
+            raise ShapeError(f"moment must have shape (3,) and tensions ({self.design.n_cables},), "
+                             f"got {m.shape} and {T.shape}")
+        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(T))) or n_ft < 1:
+            return  # a flagged block teaches nothing
+        used = T > self.min_tension_n
+        if not used.any():
+            return
+        T = np.where(used, T, 0.0)
+        A = self._dm * T[None, :]
+        c = self._Vi.get(n_ft)
+        if c is None:
+            nm = self.noise
+            V = np.diag(np.asarray(nm.ft_std, float)[3:] ** 2) / n_ft + nm.tension_std**2 * (self._J_m @ self._J_m.T)
+            Vi = np.linalg.inv(V)
+            s2 = nm.tension_std**2
+            # errors in variables: the tension noise nu is in the regressor A and, through the
+            # decoupling (-J_m nu), in the moment; their expected products are removed
+            c = self._Vi[n_ft] = (Vi, s2 * np.diag(self._dm.T @ Vi @ self._dm), s2 * np.diag(self._dm.T @ Vi @ self._J_m))
+        Vi, bias_info, bias_vec = c
+        self._info += A.T @ Vi @ A - np.diag(np.where(used, bias_info, 0.0))
+        self._vec += A.T @ Vi @ m + np.where(used, bias_vec, 0.0)
+        self.blocks += 1
+
+    @property
+    def delta(self) -> np.ndarray:
+        """Posterior mean of the offsets' errors (n_cab,) [mm]."""
+        return np.linalg.solve(self._info, self._vec)
+
+    @property
+    def std(self) -> np.ndarray:
+        """Posterior standard deviation of every offset (n_cab,) [mm], at least ``floor_rel`` of it."""
+        return np.sqrt(np.maximum(np.diag(np.linalg.inv(self._info)), self._floor_var))
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """The calibrated offsets (n_cab,) [mm]."""
+        return self._d + self.delta
+
+    def calibrated_design(self) -> RobotDesign:
+        """The nominal design with the calibrated offsets."""
+        cables = tuple(dataclasses.replace(c, offset=float(d)) for c, d in zip(self.design.cables, self.offsets))
+        return dataclasses.replace(self.design, cables=cables)
