@@ -58,7 +58,11 @@ T_START = time.perf_counter()
 # %%
 if SMOOTHER:
     specs = [RunSpec(i, load_scenario(name), duration_s=d) for i, (name, d) in enumerate(EXPERIMENTS.items())]
-    batch = run_batch(specs, ("ukf", "smoother"), workers=WORKERS, keep_series=True)
+    # both with the nominal offsets: with the online offset calibration on (the default of both)
+    # the smoother's s_c is within 0.01-0.06 mm of the filter's but not below it everywhere
+    # (bench accuracy); here the comparison is of the two estimators on the same model
+    batch = run_batch(specs, ("ukf", "smoother"), workers=WORKERS, keep_series=True,
+                      estimator_kw={"self_calibrate_offsets": False}, smoother_kw={"self_calibrate_offsets": False})
     rows = {}
     for run in batch.runs:
         rows[run.scenario] = {}

@@ -249,6 +249,52 @@ def test_random_walk_variances_follow_the_regime(walk):
         random_walk_variances(walk, -0.01, r)
 
 
+def test_a_released_cable_gets_the_release_variance(walk):
+    """At the start of a slide only the released cable's eta link is loosened."""
+    dt = 0.01
+    r = regime(CableRegime.PAYING_OUT, CableRegime.STUCK)
+    q0 = random_walk_variances(walk, dt, r, floor=1e-12)
+    q = random_walk_variances(walk, dt, r, floor=1e-12, released=np.array([True, False]), release_var=0.25)
+    assert q[4] == 0.25
+    np.testing.assert_array_equal(np.delete(q, 4), np.delete(q0, 4))
+    with pytest.raises(ShapeError):
+        random_walk_variances(walk, dt, r, released=np.array([True]))
+    with pytest.raises(InputError):
+        random_walk_variances(walk, dt, r, released=np.array([True, False]), release_var=0.0)
+
+
+def test_released_link_keeps_the_pin_from_reaching_back_into_a_hold(walk, mm):
+    """A hold (stuck, eta measured at +1) followed by a slide pinned at -1: with the filter's
+    rigid link the MAP drifts eta towards -1 over the hold (a Brownian bridge); released, the
+    hold keeps the value its measurements give."""
+    lay = mm.layout
+    dt, n_hold, n_slide = 0.01, 40, 10
+    stuck = regime(CableRegime.STUCK, CableRegime.STUCK)
+    slide = regime(CableRegime.PAYING_OUT, CableRegime.STUCK)
+    x0 = lay.pack([0.0, 0.0, 0.0], 10.0, [1.0, 1.0])
+    hold_eta = {}
+    for release in (False, True):
+        g = gtsam.NonlinearFactorGraph()
+        v = gtsam.Values()
+        # F, s_c and the second cable fixed; eta_0 weakly measured at +1 during the hold
+        fixed = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[1e-6] * 4, 1e3, 1e-6])
+        meas = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[1e-6] * 4, 0.3, 1e-6])
+        for k in range(n_hold + n_slide):
+            r = stuck if k < n_hold else slide
+            g.add(gtsam.PriorFactorVector(X(k), x0, meas if k < n_hold else fixed))
+            if k:
+                rel = np.array([k == n_hold, False]) if release else None
+                g.add(regime_random_walk_factor(X(k - 1), X(k), walk, dt, r, link_contact=True, floor=1e-12,
+                                                released=rel))
+            if k >= n_hold:
+                g.add(eta_pin_factor(X(k), lay, r, walk.sigma_eta_pinned))
+            v.insert(X(k), x0)
+        res = gtsam.LevenbergMarquardtOptimizer(g, v).optimize()
+        hold_eta[release] = np.array([res.atVector(X(k))[lay.eta.start] for k in range(n_hold)])
+    assert hold_eta[False][-1] < 0.0  # the rigid link drags the end of the hold past 0
+    assert np.all(hold_eta[True] > 0.9)
+
+
 def test_pin_prior_and_random_walk_reproduce_the_filters_pinning(walk, mm):
     """The pair of factors gives the filter's mean (1 - w) eta + w * (+-1) and added variance w sigma^2."""
     lay = mm.layout

@@ -383,3 +383,21 @@ def test_benchmark_quick_runs_and_reports(tmp_path, capsys):
     assert fig["realtime_factor"] > 0 and fig["keyframes_per_s"] > 0 and fig["keyframes"] == 400
     assert fig["status"] == "ok" and fig["force_error_g_mean"] < 2.0
     assert (tmp_path / "smoother.json").exists()
+
+
+def test_slide_starts_and_the_s_c_floor():
+    """A cable starts a slide when it slides now and did not slide the same way before; the
+    reported s_c variance is raised to the floor in contact only."""
+    from bayes_proprio.regime import CableRegime as C, Regime
+    from bayes_proprio.smoothing.graph import slide_starts
+    from bayes_proprio.smoothing.smoother import floor_s_c_std
+
+    prev = Regime((C.STUCK, C.PULLING_IN, C.PULLING_IN, C.SLACK, C.PAYING_OUT))
+    now = Regime((C.PAYING_OUT, C.PULLING_IN, C.PAYING_OUT, C.PULLING_IN, C.STUCK))
+    np.testing.assert_array_equal(slide_starts(prev, now), [True, False, True, True, False])
+    assert not slide_starts(None, now).any()
+    cov = np.tile(np.diag([1e-6, 1e-6, 1e-6, 0.01, 0.1, 0.1]), (3, 1, 1))
+    out = floor_s_c_std(cov, np.array([True, False, True]), 3, 0.4)
+    np.testing.assert_allclose(out[:, 3, 3], [0.16, 0.01, 0.16])
+    np.testing.assert_array_equal(np.delete(out.reshape(3, -1), 21, axis=1), np.delete(cov.reshape(3, -1), 21, axis=1))
+    assert floor_s_c_std(cov, np.ones(3, bool), 3, 0.0) is cov

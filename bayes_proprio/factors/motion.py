@@ -24,6 +24,19 @@ replacements where ``Q`` is zero:
 * a **slack** cable's ``eta`` keeps its value: the variance floor (default 1e-10, the
   filter's "held" variance).
 
+One replacement goes the other way, where ``Q`` is *too tight* for a two-sided estimator: at
+the **start of a slide** (a cable that stuck, was slack or slid the other way is detected
+sliding) its ``eta`` link gets the variance ``release_var`` (:func:`regime_random_walk_factor`;
+the graph uses the spread of a uniform distribution over the static band, ``2^2/12``).
+Physically, ``eta`` crosses the band over a slip length of cable *travel* after the motion
+starts (a Dahl-type transition, :mod:`bayes_proprio.twin.friction`), which takes tens of ms at
+the usual speeds, while the pin pulls it to +-1 within ``pin_time_s`` (10 ms) of the
+detection: a causal filter only lags by the difference, but a smoother propagates the rigid
+pin *backwards* through the stuck random walk (a Brownian bridge from the stuck value to +-1)
+and moves ``eta`` - and, to explain the data with the wrong ``eta``, ``s_c`` and the tip -
+towards the new sign over the whole hold before a reversal (0.4 s and 2 mm of ``s_c`` in
+``active_contact``).  Releasing the link confines the pin's effect to the slide.
+
 References
 ----------
 F. Dellaert and M. Kaess, "Factor Graphs for Robot Perception", Foundations and Trends in
@@ -43,19 +56,36 @@ from ..regime import Regime
 __all__ = ["random_walk_error", "random_walk_factor", "random_walk_variances", "regime_random_walk_factor"]
 
 
-def random_walk_variances(process: RegimeRandomWalk, dt: float, regime: Regime, floor: float = 1e-10) -> np.ndarray:
+def random_walk_variances(process: RegimeRandomWalk, dt: float, regime: Regime, floor: float = 1e-10,
+                          released: np.ndarray | None = None, release_var: float = 1.0 / 3.0) -> np.ndarray:
     """Per-component random-walk variances (dim,) over ``dt`` [s] in ``regime``.
 
     ``diag(process.Q(dt, regime))``, with a sliding cable's ``eta`` variance replaced by
     ``sigma_eta_pinned^2 (exp(dt / pin_time_s) - 1)`` (see the module docstring) and every
     variance floored at ``floor``.  Units: N^2, mm^2, 1.  (Cached: keyframes repeat the same
     few ``(dt, regime)`` pairs.)
+
+    Parameters
+    ----------
+    released : array of bool (n_cab,), optional
+        Cables whose slide starts at this step: their ``eta`` variance is ``release_var``
+        (see the module docstring).
+    release_var : float
+        That variance (1; default ``2^2 / 12``, uniform over the static band).
     """
     if not np.isfinite(dt) or dt < 0:
         raise InputError(f"dt = {dt!r} s must be finite and >= 0 (keyframes out of time order?)")
     if len(regime.cables) != process.layout.n_cables:
         raise ShapeError(f"regime has {len(regime.cables)} cables, the state {process.layout.n_cables}")
-    return np.array(_variances(process, round(float(dt), 12), regime.cables, float(floor)))
+    q = np.array(_variances(process, round(float(dt), 12), regime.cables, float(floor)))
+    if released is not None:
+        rel = np.asarray(released, dtype=bool)
+        if rel.shape != (process.layout.n_cables,):
+            raise ShapeError(f"released must have shape ({process.layout.n_cables},), got {rel.shape}")
+        if not (np.isfinite(release_var) and release_var > 0):
+            raise InputError(f"release_var = {release_var!r} must be a positive variance")
+        q[process.layout.eta.start + np.flatnonzero(rel)] = release_var
+    return q
 
 
 @lru_cache(maxsize=1024)
@@ -112,7 +142,8 @@ def random_walk_factor(key_from: int, key_to: int, variances: np.ndarray,
 
 
 def regime_random_walk_factor(key_from: int, key_to: int, process: RegimeRandomWalk, dt: float, regime: Regime,
-                              link_contact: bool, floor: float = 1e-10) -> gtsam.CustomFactor:
+                              link_contact: bool, floor: float = 1e-10, released: np.ndarray | None = None,
+                              release_var: float = 1.0 / 3.0) -> gtsam.CustomFactor:
     """The process-model factor of one keyframe step.
 
     Parameters
@@ -128,8 +159,11 @@ def regime_random_walk_factor(key_from: int, key_to: int, process: RegimeRandomW
         only the friction states are linked.
     floor : float
         Variance floor (see :func:`random_walk_variances`).
+    released, release_var
+        Cables whose slide starts at ``key_to`` and their ``eta`` link variance
+        (:func:`random_walk_variances`, the module docstring).
     """
     lay = process.layout
-    q = random_walk_variances(process, dt, regime, floor)
+    q = random_walk_variances(process, dt, regime, floor, released, release_var)
     linked = np.arange(lay.dim) if link_contact else np.arange(lay.eta.start, lay.eta.stop)
     return random_walk_factor(key_from, key_to, q, linked)

@@ -9,6 +9,7 @@ BCM measurement (:mod:`~bayes_proprio.factors.measurement`)   a block delivered 
                                        displacements always, the force and moment in contact
 random walk ``X(k-1) -> X(k)``         always on ``eta``; on ``F, s_c`` while one contact lasts
 eta pin ``N(+-1, sigma_pin^2)``        per sliding cable
+released eta link (variance 1/3)       first keyframe of a cable's slide (:func:`slide_starts`)
 zero force, ``s_c ~ N(L/2, L^2/12)``   no contact
 contact onset prior                    first keyframe of a contact: Algorithm 1's ``F, s_c``
 initial prior ``eta ~ N(1, 0.5)``      ``k = 0`` (the online filter's initial state)
@@ -52,7 +53,7 @@ from ..measurement import MeasurementModel
 from ..regime import Regime
 from .keyframes import Keyframes, keyframe_noise
 
-__all__ = ["GraphPlan", "KeyframePlan", "PriorSettings", "keyframe_factors", "plan_graph", "state_key"]
+__all__ = ["GraphPlan", "KeyframePlan", "PriorSettings", "keyframe_factors", "plan_graph", "slide_starts", "state_key"]
 
 
 def state_key(k: int) -> int:
@@ -82,6 +83,15 @@ class PriorSettings:
         Their dead bands beyond the bounds (mm, 1).
     variance_floor : float
         Floor of the random-walk variances (:func:`~bayes_proprio.factors.random_walk_variances`).
+    slide_release_var : float or None
+        Variance of a cable's ``eta`` link into the first keyframe of a slide (the cable stuck,
+        was slack or slid the other way before) [1]; default ``2^2 / 12``, uniform over the
+        static band.  None: the online filter's link (the pinning's ``q``).  The filter's pin
+        reaches +-1 within ``pin_time_s`` of the detection while the true friction state
+        crosses the band over a slip length of travel; with the rigid link the smoother
+        propagates the pin backwards through the stuck random walk and drifts ``eta`` (and
+        ``s_c``, the tip) towards the new sign during the whole hold before a reversal
+        (:mod:`~bayes_proprio.factors.motion`).
     """
 
     eta_initial: float = 1.0
@@ -94,6 +104,7 @@ class PriorSettings:
     bound_width_s_c: float = 0.5
     bound_width_eta: float = 0.05
     variance_floor: float = 1e-6
+    slide_release_var: float | None = 1.0 / 3.0
 
 
 @dataclass
@@ -116,6 +127,7 @@ class KeyframePlan:
     onset_prior : tuple (force (3,), force_cov (3, 3), s_c, s_c_var) or None
     warm : ChainSolution or None   chain solution at ``x_init`` (warm start)
     rows : ndarray of bool   rows of the blocks kept in ``z`` (slack cables' displacements dropped)
+    released : ndarray of bool (n_cab,) or None   cables whose slide starts here (:func:`slide_starts`)
     """
 
     index: int
@@ -133,6 +145,19 @@ class KeyframePlan:
     onset_prior: tuple | None = None
     warm: object = None
     rows: np.ndarray | None = None
+    released: np.ndarray | None = None
+
+
+def slide_starts(previous: Regime | None, regime: Regime) -> np.ndarray:
+    """(n_cab,) bool: cables sliding in ``regime`` that did not slide the same way in ``previous``.
+
+    A cable that stuck, was slack or slid the other way starts a slide: its friction state
+    leaves the static band's interior for the new sign (see :class:`PriorSettings`).
+    """
+    now = regime.code()
+    if previous is None:
+        return np.zeros(len(now), bool)
+    return regime.sliding & (previous.code() != now)
 
 
 @dataclass
@@ -145,6 +170,8 @@ class GraphPlan:
     baseline_evaluations: int = 0
     init_solve_failures: int = 0
     notes: list[str] = field(default_factory=list)
+    design: object = None  #: the design the plan was made with (e.g. calibrated offsets)
+    offset_std: np.ndarray | None = None  #: its offsets' standard deviations [mm], if calibrated
 
     def __len__(self) -> int:
         return len(self.items)
@@ -242,8 +269,10 @@ def plan_graph(kf: Keyframes, model: MeasurementModel, process: RegimeRandomWalk
             rows[:nc] = kf.tensions[k] > kf.slack_tension_n
         if not rows.any():
             streams, z, rows = [], np.zeros(0), rows[:0]
+        released = slide_starts(kf.regimes[k - 1] if k else None, regime)
         items.append(KeyframePlan(k, float(kf.t[k]), dt, x.copy(), tuple(streams), z[rows], np.zeros((0, 0)),
-                                  kf.tensions[k].copy(), in_k, onset, link, regime, onset_prior, rows=rows))
+                                  kf.tensions[k].copy(), in_k, onset, link, regime, onset_prior, rows=rows,
+                                  released=released if released.any() else None))
     # one batched solve at every guess, with each tension nudged: sensitivities and warm starts
     Xs = np.repeat(np.array([it.x_init for it in items]), nc + 1, axis=0)
     Ts = np.repeat(kf.tensions, nc + 1, axis=0) + np.tile(np.vstack([np.zeros(nc), np.eye(nc) * tension_step]), (K, 1))
@@ -287,8 +316,11 @@ def keyframe_factors(item: KeyframePlan, model: MeasurementModel, process: Regim
         terms.append((np.arange(lay.eta.start, lay.eta.stop), np.full(lay.n_cables, priors.eta_initial),
                       np.eye(lay.n_cables) * priors.eta_initial_var))
     else:
+        # at the start of a slide the eta link is released (PriorSettings.slide_release_var)
+        release = {} if priors.slide_release_var is None else {"released": item.released,
+                                                              "release_var": priors.slide_release_var}
         g.add(regime_random_walk_factor(state_key(k - 1), key, process, item.dt, item.regime, item.link_contact,
-                                        priors.variance_floor))
+                                        priors.variance_floor, **release))
     pin = eta_pin_term(lay, item.regime, process.sigma_eta_pinned)
     if pin is not None and k == 0:  # the pin replaces the initial prior of a sliding cable
         keep = ~np.isin(terms[0][0], pin[0])

@@ -59,6 +59,7 @@ from ..design import RobotDesign, loads_design
 from ..errors import BayesProprioError, InputError
 from ..estimates import Estimate
 from ..filters.baseline import Algorithm1
+from ..filters.offsets import OffsetSelfCalibration
 from ..filters.process import RegimeRandomWalk
 from ..measurement import MeasurementModel, NoiseModel
 from ..mechanics.chain import ChainModel
@@ -68,7 +69,7 @@ from .graph import GraphPlan, PriorSettings, keyframe_factors, plan_graph, propa
 from .keyframes import Keyframes, build_keyframes, stream_arrays
 from .uncertainty import Z95, ShapeBounds, propagate_shape
 
-__all__ = ["METHODS", "SessionSmoother", "SmootherError", "SmootherResult", "smooth_session"]
+__all__ = ["METHODS", "SessionSmoother", "SmootherError", "SmootherResult", "floor_s_c_std", "smooth_session"]
 
 #: Back ends of :class:`SessionSmoother`.
 METHODS = ("isam2", "batch-fixed-lag", "full")
@@ -162,6 +163,27 @@ class SmootherResult:
                         overwrite=overwrite)
 
 
+def floor_s_c_std(cov: np.ndarray, in_contact: np.ndarray, index: int, floor: float) -> np.ndarray:
+    """Covariances (K, dim, dim) with the ``s_c`` variance raised to ``floor^2`` in contact.
+
+    The shortfall is added to the diagonal (as the online filter does), which keeps every
+    covariance positive semi-definite and leaves the other components' marginals unchanged.
+
+    Parameters
+    ----------
+    cov : ndarray (K, dim, dim)   marginal covariances
+    in_contact : ndarray (K,) bool
+    index : int   the ``s_c`` component
+    floor : float   standard deviation [mm]; 0 leaves ``cov`` unchanged
+    """
+    if floor <= 0:
+        return cov
+    out = np.array(cov, dtype=float, copy=True)
+    short = np.where(np.asarray(in_contact, bool), np.maximum(floor**2 - out[:, index, index], 0.0), 0.0)
+    out[:, index, index] += short
+    return out
+
+
 def _jsonable(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
@@ -224,8 +246,19 @@ class SessionSmoother:
         Factor on the model-error variances of every keyframe; default: the keyframes within
         the noise model's ``model_correlation_s`` (``max(1, model_correlation_s * rate_hz)``), so a
         systematic model error is counted once per correlation time, as online.
+    s_c_std_floor : float
+        Lower bound of the reported ``s_c`` standard deviation in contact [mm] (0: none;
+        default 0.4, the online filter's ``s_c_std_floor``): how well the design can place a
+        contact at all.  A design a few percent off the robot biases ``s_c`` systematically
+        (the same way at neighbouring keyframes), which the smoother's averaging over the
+        window cannot reduce any more than the filter's can; the graph's marginal (0.2-0.3 mm
+        against the twin) only holds the noise.  Applied to the output covariance, not in the
+        graph (:func:`floor_s_c_std`).
     chain : ChainModel, optional
         A compiled chain model of ``design`` to share.
+    self_calibrate_offsets : bool
+        Calibrate the cable offsets from the session's contact-free keyframes before smoothing
+        (:meth:`keyframes`; default True, as the online filter; it needs ``use_torques``).
     """
 
     def __init__(self, design: RobotDesign, rate_hz: float = 100.0, lag_s: float = 0.5, method: str = "isam2",
@@ -235,7 +268,8 @@ class SessionSmoother:
                  priors: PriorSettings | None = None, relinearize_threshold: np.ndarray | None = None,
                  relinearize_skip: int = 10, read_every: int = 10, final_updates: int = 3,
                  lm_max_iterations: int = 100,
-                 shape_method: str = "linearization", model_scale: float | None = None, chain: ChainModel | None = None):
+                 shape_method: str = "linearization", model_scale: float | None = None, s_c_std_floor: float = 0.4,
+                 chain: ChainModel | None = None, self_calibrate_offsets: bool = True):
         if method not in METHODS:
             raise InputError(f"method = {method!r}; use one of {METHODS}")
         if not (np.isfinite(rate_hz) and rate_hz > 0):
@@ -244,9 +278,11 @@ class SessionSmoother:
             raise InputError(f"lag_s = {lag_s!r} must be a positive smoothing window [s]")
         if shape_method not in ("linearization", "unscented", "linear"):
             raise InputError(f"shape_method = {shape_method!r}; use 'linearization', 'unscented' or 'linear'")
-        self.design = design
-        self.chain = chain or ChainModel(design)
+        self.design = self.nominal_design = design
+        self.chain = self._nominal_chain = chain or ChainModel(design)
         self.model = MeasurementModel(self.chain, use_torques=use_torques, side=side, noise=noise)
+        self.self_calibrate_offsets = bool(self_calibrate_offsets)
+        self.offset_calibration: OffsetSelfCalibration | None = None
         self.layout = self.model.layout
         self.process = RegimeRandomWalk(self.layout, **(process or {}))
         self.priors = priors or PriorSettings()
@@ -272,6 +308,9 @@ class SessionSmoother:
         self.final_updates = int(final_updates)
         self.lm_max_iterations = int(lm_max_iterations)
         self.shape_method = shape_method
+        if not (np.isfinite(s_c_std_floor) and s_c_std_floor >= 0):
+            raise InputError(f"s_c_std_floor = {s_c_std_floor!r} must be a standard deviation >= 0 [mm]")
+        self.s_c_std_floor = float(s_c_std_floor)
         corr = float(getattr(self.model.noise_model, "model_correlation_s", 0.0))
         self.model_scale = float(max(1.0, corr * self.rate_hz) if model_scale is None else model_scale)
         if not (np.isfinite(self.model_scale) and self.model_scale > 0):
@@ -289,15 +328,48 @@ class SessionSmoother:
                 "backdate_contacts": self.backdate_contacts,
                 "relinearize_threshold": self.relinearize_threshold.tolist(),
                 "relinearize_skip": self.relinearize_skip, "read_every": self.read_every, "shape_method": self.shape_method,
-                "model_scale": self.model_scale,
+                "model_scale": self.model_scale, "s_c_std_floor": self.s_c_std_floor,
+                "self_calibrate_offsets": self.self_calibrate_offsets,
                 "design": self.design.name}
 
     # ------------------------------------------------------------------ stages
     def keyframes(self, source) -> Keyframes:
-        """Keyframes of ``source`` (a Session, a session file path or an iterable of Sample)."""
+        """Keyframes of ``source`` (a Session, a session file path or an iterable of Sample).
+
+        With ``self_calibrate_offsets`` the cable offsets are first calibrated from every
+        contact-free keyframe of the session (:class:`~bayes_proprio.filters.offsets.OffsetSelfCalibration`,
+        offline: the whole session, before and after each contact), and the session is then
+        keyframed and smoothed with the calibrated design (:attr:`offset_calibration`).
+        """
         streams = stream_arrays(source, self.design.n_cables)
-        return build_keyframes(streams, self.design, self.model, self.rate_hz, self.bias, self.contact_sigma,
-                               self.onset_updates, self.offset_updates, self.backdate_contacts)
+        self._use_design(self.nominal_design)
+
+        def build():
+            return build_keyframes(streams, self.design, self.model, self.rate_hz, self.bias, self.contact_sigma,
+                                   self.onset_updates, self.offset_updates, self.backdate_contacts)
+
+        kf = build()
+        self.offset_calibration = None
+        if self.self_calibrate_offsets and self.model.use_torques:
+            cal = OffsetSelfCalibration(self.design, self.model.noise_model)
+            for k in np.flatnonzero(~kf.in_contact & (kf.n_ft > 0)):
+                cal.add(kf.wrench[k, 3:], kf.tensions[k], int(kf.n_ft[k]))
+            if cal.blocks:
+                self.offset_calibration = cal
+                self._use_design(cal.calibrated_design(), cal.std)
+                kf = build()
+        return kf
+
+    def _use_design(self, design: RobotDesign, offset_std: np.ndarray | None = None) -> None:
+        """Chain and measurement model of ``design`` (the nominal one, or with calibrated offsets)."""
+        if design is self.design and offset_std is None:
+            return
+        self.design = design
+        self.chain = (self._nominal_chain if design is self.nominal_design else
+                      ChainModel(design, tol=self._nominal_chain.tol, max_iterations=self._nominal_chain.max_iterations,
+                                 max_contacts=self._nominal_chain.max_contacts))
+        self.model = MeasurementModel(self.chain, use_torques=self.model.use_torques, side=self.model.side,
+                                      noise=self.model.noise_model, offset_std=offset_std)
 
     def plan(self, source) -> GraphPlan:
         """The front end's plan of ``source`` (or of given :class:`Keyframes`)."""
@@ -308,7 +380,10 @@ class SessionSmoother:
         # only locates the contact, without a threshold of its own (a single-sample test would
         # reject the first keyframes of a contact whose force is still rising)
         baseline = Algorithm1(self.model, use_torques=self.model.use_torques, threshold_sigma=0.0)
-        return plan_graph(kf, self.model, self.process, baseline, self.priors, self.model_scale)
+        plan = plan_graph(kf, self.model, self.process, baseline, self.priors, self.model_scale)
+        plan.design = self.design
+        plan.offset_std = None if self.offset_calibration is None else self.offset_calibration.std
+        return plan
 
     def build_graph(self, plan: GraphPlan) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list]:
         """The whole session's graph, the front end's initial values and the measurement caches."""
@@ -347,6 +422,8 @@ class SessionSmoother:
             raise InputError(f"method = {method!r}; use one of {METHODS}")
         t0 = time.perf_counter()
         plan = source if isinstance(source, GraphPlan) else self.plan(source)
+        if plan.design is not None:  # a plan made elsewhere: its design (calibrated offsets) rules
+            self._use_design(plan.design, plan.offset_std)
         t1 = time.perf_counter()
         if method == "isam2":
             mean, cov, lins, diag = self._isam2(plan)
@@ -362,6 +439,7 @@ class SessionSmoother:
                            for it, lin in zip(items, lins)])
         T = plan.keyframes.tensions
         on = np.array([it.in_contact for it in items])
+        cov = floor_s_c_std(cov, on, self.layout.s_c, self.s_c_std_floor)
         nT = np.maximum(plan.keyframes.n_tension, 1)
         SigT = (self.model.noise_model.tension_std**2 / nT)[:, None, None] * np.eye(self.layout.n_cables)
         shape = propagate_shape(self.model, mean, cov, T, on, self.shape_method, warm_q, linearizations=lins,
@@ -386,6 +464,8 @@ class SessionSmoother:
                      "baseline_evaluations": plan.baseline_evaluations, "refused_onsets": plan.refused_onsets,
                      "init_solve_failures": plan.init_solve_failures, "counters": plan.keyframes.counters,
                      "segments": [list(s) for s in plan.keyframes.segments],
+                     "offsets_mm": [c.offset for c in self.design.cables],
+                     "offsets_std_mm": None if self.offset_calibration is None else self.offset_calibration.std.tolist(),
                      "time_front_end_s": t1 - t0, "time_back_end_s": t2 - t1, "time_shape_s": t3 - t2,
                      "time_total_s": t3 - t0})
         regimes = [it.regime for it in items]
