@@ -182,7 +182,9 @@ def test_fixed_lag_marginals_equal_a_batch_solve_of_the_same_graph(ncr, ncr_mode
     np.testing.assert_allclose(res.std[:, :5], s_ref[:, :5], rtol=0.05)
     # and the full-batch back end is that solve
     full = sm.run(plan, "full")
-    np.testing.assert_allclose(full.cov, c_ref, rtol=1e-6, atol=1e-12)
+    # atol: the held (slack) cables' eta variances are ~1e-10, below LM's convergence tolerance;
+    # the force variances are ~4e-6 N^2, so 1e-9 still checks them to 0.03%
+    np.testing.assert_allclose(full.cov, c_ref, rtol=1e-6, atol=1e-9)
     assert full.converged and full.diagnostics["lm_iterations"] < sm.lm_max_iterations
 
 

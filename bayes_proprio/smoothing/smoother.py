@@ -422,8 +422,8 @@ class SessionSmoother:
             raise InputError(f"method = {method!r}; use one of {METHODS}")
         t0 = time.perf_counter()
         plan = source if isinstance(source, GraphPlan) else self.plan(source)
-        if plan.design is not None:  # a plan made elsewhere: its design (calibrated offsets) rules
-            self._use_design(plan.design, plan.offset_std)
+        if plan.design is not None and plan.design is not self.design:
+            self._use_design(plan.design, plan.offset_std)  # a plan made elsewhere: its design rules
         t1 = time.perf_counter()
         if method == "isam2":
             mean, cov, lins, diag = self._isam2(plan)
