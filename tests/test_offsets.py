@@ -56,7 +56,7 @@ def test_floor_prior_and_bad_input(ncr):
     assert cal.blocks == 0 and np.all(cal.delta == 0)
     rng = np.random.default_rng(2)
     _feed(cal, ncr, ncr, np.column_stack([np.linspace(0.3, 1.5, 3000), np.zeros(3000)]), rng)
-    assert cal.std[0] == pytest.approx(0.005 * d_nom[0])  # the floor: the data say more than the model is worth
+    assert cal.std[0] == pytest.approx(0.002 * d_nom[0])  # the floor: the data say more than the model is worth
     n = cal.blocks
     cal.add(np.array([np.nan, 0.0, 0.0]), np.array([1.0, 0.0]), 4)  # a flagged block is ignored
     assert cal.blocks == n and np.all(np.isfinite(cal.delta))
@@ -68,3 +68,42 @@ def test_floor_prior_and_bad_input(ncr):
         OffsetSelfCalibration(ncr, prior_rel=-1.0)
     cal.reset()
     assert cal.blocks == 0
+
+
+def test_holdoff_commits_old_blocks_and_a_contact_discards_the_pending(ncr):
+    cal = OffsetSelfCalibration(ncr, holdoff_s=0.25)
+    m, T = np.array([0.0, 0.026, 0.0]), np.array([1.0, 0.0])
+    cal.add(m, T, 4, t=0.0)
+    cal.add(m, T, 4, t=0.1)
+    cal.commit(0.2)
+    assert cal.blocks == 0
+    cal.commit(0.3)
+    assert cal.blocks == 1
+    cal.discard()  # the block of t = 0.1 s might hold a contact's rising force
+    cal.commit(10.0)
+    assert cal.blocks == 1
+
+
+def test_online_estimator_learns_the_offsets_before_a_contact_and_uses_them(ncr):
+    """Truth with offsets 2% short: the free bend before the onset calibrates them; from the onset
+    on the estimator's design (chain, decoupling) carries the calibrated offsets."""
+    from bayes_proprio.filters.online import OnlineEstimator
+
+    from .synthetic import stream
+
+    truth = ncr.scaled(offset=0.98)
+    samples, tr = stream(truth, duration=2.2, contacts=[(np.array([-0.15, 0.0, 0.05]), 13.0, -1.0)], onset=1.6,
+                         seed=4)
+    d_nom = np.array([c.offset for c in ncr.cables])
+    est = OnlineEstimator(ncr, kind="ekf", side=-1.0)
+    out = list(est.run(samples))
+    assert est.counters.onsets >= 1
+    ratio = np.array([c.offset for c in est.design.cables]) / d_nom
+    assert ratio[0] == pytest.approx(0.98, abs=2e-3)  # the pulled cable
+    assert ratio[1] == pytest.approx(1.0, abs=5e-3)  # the antagonist is paid out: little to learn
+    assert est.model.offset_std[0] < 0.5 * 0.01 * d_nom[0]  # the moment's model error counts the posterior
+    s_c = np.array([e.s_c for e in out if e.in_contact and e.t > 1.9])
+    assert abs(np.mean(s_c) - 13.0) < 0.3
+    off = OnlineEstimator(ncr, kind="ekf", side=-1.0, self_calibrate_offsets=False)
+    list(off.run(samples))
+    assert off.design is ncr and off.offset_calibration is None

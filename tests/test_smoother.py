@@ -324,7 +324,9 @@ def test_an_unsettled_isam2_run_is_reported(ncr, ncr_model, short):
     strict = SessionSmoother(ncr, chain=ncr_model, relinearize_threshold=np.full(6, 1e-14), relinearize_skip=1,
                              final_updates=1).run(plan)
     assert not strict.converged and "isam2-not-settled" in strict.status
-    np.testing.assert_allclose(strict.mean[:, :4], ok.mean[:, :4], atol=1e-3)
+    # the same MAP up to what the default relinearisation threshold (1e-3 N, 0.1 mm) leaves
+    diff = np.abs(strict.mean[:, :4] - ok.mean[:, :4]).max(axis=0)
+    assert np.all(diff < [2e-4, 2e-4, 2e-4, 0.02]), diff
 
 
 def test_input_errors(ncr, tmp_path):

@@ -32,6 +32,7 @@ does the same online from the free motion before a contact, and
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
 
 import numpy as np
 
@@ -55,8 +56,14 @@ class OffsetSelfCalibration:
         Prior standard deviation of every offset, relative to its magnitude [-] (default: the
         noise model's ``model_offset_rel``, what the filter assumes without calibration).
     floor_rel : float
-        Lower bound of the posterior standard deviation, relative [-] (default 0.005: on the
-        twin the calibrated offsets stay 0.1-0.6% off, from what the decoupling does not model).
+        Lower bound of the posterior standard deviation, relative [-] (default 0.002: on the
+        twin's scenarios the calibrated offsets come within 0.1% of the truth; the floor stands
+        for what a real F/T sensor's calibration and unmodelled moments leave).
+    holdoff_s : float
+        Blocks given a time are committed to the regression only once they are this old [s]
+        (default 0.25), and :meth:`discard` drops the pending ones: a contact is detected only
+        when its force has risen above the noise, and the moment of a force still below the
+        threshold (0.01 N on a 13 mm lever) would bias the offsets by percents.
     min_tension_n : float
         A cable enters the regression only above this tension [N] (default 0.2, ten times the
         load cell's noise).  The measured tension is both the regressor and, through the
@@ -66,7 +73,7 @@ class OffsetSelfCalibration:
     """
 
     def __init__(self, design: RobotDesign, noise: NoiseModel | None = None, prior_rel: float | None = None,
-                 floor_rel: float = 0.005, min_tension_n: float = 0.2):
+                 floor_rel: float = 0.002, min_tension_n: float = 0.2, holdoff_s: float = 0.25):
         self.design = design
         self.noise = noise or NoiseModel()
         if prior_rel is None:
@@ -79,6 +86,10 @@ class OffsetSelfCalibration:
         self.prior_rel = float(prior_rel)
         self.floor_rel = float(floor_rel)
         self.min_tension_n = float(min_tension_n)
+        if not (np.isfinite(holdoff_s) and holdoff_s >= 0):
+            raise InputError(f"holdoff_s = {holdoff_s!r} must be a time >= 0 [s]")
+        self.holdoff_s = float(holdoff_s)
+        self._pending: deque = deque()
         R = design.ft_sensor.rotation
         dirs = np.array([c.exit_direction for c in design.cables]) @ R.T
         # d M^in / d (d_a T_a): the moment of a unit pull per mm of offset, (3, n_cab)
@@ -98,10 +109,13 @@ class OffsetSelfCalibration:
         self._info = self._info0.copy()
         self._vec = np.zeros(n)
         self.blocks = 0
+        self._pending.clear()
 
-    def add(self, moment: np.ndarray, tensions: np.ndarray, n_ft: int) -> None:
+    def add(self, moment: np.ndarray, tensions: np.ndarray, n_ft: int, t: float | None = None) -> None:
         """One contact-free block: the decoupled moment (3,) [N*mm] (block mean over ``n_ft``
-        F/T samples, decoupled with the *nominal* design's offsets) and the tensions (n_cab,) [N]."""
+        F/T samples, decoupled with the *nominal* design's offsets) and the tensions (n_cab,) [N].
+        With its time ``t`` [s] the block waits ``holdoff_s`` in :meth:`commit` (or is dropped
+        by :meth:`discard`); without, it is committed at once."""
         m = np.asarray(moment, float)
         T = np.asarray(tensions, float)
         if m.shape != (3,) or T.shape != (self.design.n_cables,):
@@ -109,6 +123,22 @@ class OffsetSelfCalibration:
                              f"got {m.shape} and {T.shape}")
         if not (np.all(np.isfinite(m)) and np.all(np.isfinite(T))) or n_ft < 1:
             return  # a flagged block teaches nothing
+        if t is None:
+            self._commit(m, T, int(n_ft))
+        else:
+            self._pending.append((float(t), m.copy(), T.copy(), int(n_ft)))
+
+    def commit(self, t_now: float) -> None:
+        """Commit the pending blocks at least ``holdoff_s`` older than ``t_now`` [s]."""
+        while self._pending and self._pending[0][0] <= t_now - self.holdoff_s:
+            _, m, T, n = self._pending.popleft()
+            self._commit(m, T, n)
+
+    def discard(self) -> None:
+        """Drop the pending blocks (a contact was detected: they may hold its rising force)."""
+        self._pending.clear()
+
+    def _commit(self, m: np.ndarray, T: np.ndarray, n_ft: int) -> None:
         used = T > self.min_tension_n
         if not used.any():
             return

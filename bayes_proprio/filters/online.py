@@ -28,7 +28,8 @@ single contacts against the twin.  From base sensing alone a second contact is h
 design error: the paper's equivalent single contact.
 
 Without contact the torque channels calibrate the cable offsets (:mod:`.offsets`); at every
-onset the estimator switches to the calibrated design (``self_calibrate_offsets``).  Against the
+onset, and every 0.5 s without contact, the estimator switches to the calibrated design
+(``self_calibrate_offsets``).  Against the
 twin this removes most of the ``s_c`` error a few-percent design error causes (bench accuracy).
 
 Flagged samples (NaN, saturated, malformed) are counted in :attr:`OnlineEstimator.counters` and
@@ -238,6 +239,9 @@ class OnlineEstimator:
         self.nominal_design = design
         self.offset_calibration = (OffsetSelfCalibration(design, self.model.noise_model)
                                    if self_calibrate_offsets and use_torques else None)
+        self._learn_from = -np.inf  # no calibration blocks before this time (after a contact) [s]
+        self._applied_at, self._applied_blocks = -np.inf, 0
+        self.calibration_interval_s = 0.5  # without contact, calibrated offsets are applied this often [s]
 
     # ------------------------------------------------------------------ streaming
     def run(self, samples: Iterable[Sample]) -> Iterator[Estimate]:
@@ -310,15 +314,22 @@ class OnlineEstimator:
             elif self.in_contact and self._below >= self.offset_updates:
                 self.in_contact = False
                 self.regime.contact_offset()
+                if self.offset_calibration is not None:  # the force decays below the threshold first
+                    self._learn_from = t + self.offset_calibration.holdoff_s
                 self.counters.offsets += 1
                 updates.append("offset")
         cal = self.offset_calibration
-        if cal is not None and n_ft and not self.in_contact and self._above == 0:
+        if cal is not None and n_ft and not self.in_contact and self._above == 0 and t >= self._learn_from:
             # contact-free and below the contact threshold: the decoupled moment is what the
-            # nominal offsets missed (decoupled with the nominal design, whatever is applied now)
+            # nominal offsets missed (decoupled with the nominal design, whatever is applied now);
+            # committed after the calibration's hold-off, dropped if a contact is detected first
             wn = wc if self.design is self.nominal_design else decouple(self.nominal_design, w_raw, self._tension,
                                                                         self.bias)
-            cal.add(wn[3:], self._tension, n_ft)
+            cal.add(wn[3:], self._tension, n_ft, t)
+            cal.commit(t)
+            if cal.blocks > self._applied_blocks and t >= self._applied_at + self.calibration_interval_s:
+                # the shape without contact (the tip) uses the offsets too: refresh them now and then
+                self._apply_calibration(t)
         regime = self.regime.current()
         x, P = self.process_model.predict(self.core.x, self.core.P, dt, regime, self.in_contact)
         self.core.x, self.core.P = x, P
@@ -380,11 +391,17 @@ class OnlineEstimator:
         self._warm = None
         self._sens = None
 
+    def _apply_calibration(self, t: float) -> None:
+        cal = self.offset_calibration
+        self.apply_design(cal.calibrated_design(), cal.std)
+        self._applied_at, self._applied_blocks = t, cal.blocks
+
     def _onset(self, T, w_raw, disp) -> None:
         cal = self.offset_calibration
-        if cal is not None and cal.blocks:
-            # the offsets learnt without contact, from this contact on
-            self.apply_design(cal.calibrated_design(), cal.std)
+        if cal is not None:
+            cal.discard()
+            if cal.blocks > self._applied_blocks:  # the offsets learnt without contact, from this contact on
+                self._apply_calibration(self._t)
         wc = decouple(self.design, w_raw, self._tension, self.bias)
         mode = self.regime.contact_onset()
         eta = self.core.x[self.layout.eta]

@@ -352,7 +352,10 @@ class SessionSmoother:
         self.offset_calibration = None
         if self.self_calibrate_offsets and self.model.use_torques:
             cal = OffsetSelfCalibration(self.design, self.model.noise_model)
-            for k in np.flatnonzero(~kf.in_contact & (kf.n_ft > 0)):
+            free = ~kf.in_contact & (kf.n_ft > 0)
+            for t_on, t_off in kf.segments:  # the hold-off: a contact's force rises and decays below the threshold
+                free &= ~((kf.t >= t_on - cal.holdoff_s) & (kf.t <= t_off + cal.holdoff_s))
+            for k in np.flatnonzero(free):
                 cal.add(kf.wrench[k, 3:], kf.tensions[k], int(kf.n_ft[k]))
             if cal.blocks:
                 self.offset_calibration = cal
