@@ -3,7 +3,7 @@
 All errors are means over the evaluated samples: force in grams-force (the field's unit,
 1 g = 0.00980665 N), ``s_c`` and tip position in mm.  ``coverage95`` is the fraction of
 (sample, component) pairs whose truth lies inside the marginal 95% interval, over the contact
-force components and ``s_c`` while in contact; ``nees`` the mean normalised estimation error
+force components and ``s_c`` while in contact (``coverage95_force`` and ``coverage95_s_c`` apart); ``nees`` the mean normalised estimation error
 squared of ``[F, s_c]`` divided by its dimension (1 for a consistent estimator), over the
 samples where the estimator detected the contact (missed detections: ``contact_detected``).
 """
@@ -71,7 +71,10 @@ def accuracy(t: np.ndarray, mean: np.ndarray, cov: np.ndarray | None, in_contact
         if cov is not None:
             sd = np.sqrt(np.clip(np.diagonal(cov[contact], axis1=1, axis2=2)[:, :4], 0, None))
             err = np.column_stack([mean[contact, :3] - tr.force[contact], mean[contact, 3] - tr.s_c[contact]])
-            out["coverage95"] = float(np.mean(np.abs(err) <= 1.96 * sd))
+            inside = np.abs(err) <= 1.96 * sd
+            out["coverage95"] = float(np.mean(inside))
+            out["coverage95_force"] = float(np.mean(inside[:, :3]))
+            out["coverage95_s_c"] = float(np.mean(inside[:, 3]))
             # NEES where the estimator believes the contact (a missed detection has a zero-force
             # covariance by design and is counted by contact_detected instead)
             det = in_contact_est[contact]

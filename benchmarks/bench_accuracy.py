@@ -5,7 +5,8 @@ The twin runs a design perturbed a few percent from the estimator's (each scenar
 differs in parameters and in structure.  Estimators: the paper's Algorithm 1 (``baseline``, at
 100 Hz on block means), the UKF and the EKF, each with and without the torque channels
 (``*_notorque``; Algorithm 1 keeps a stopped cable's last sliding friction state), and the GTSAM fixed-lag smoother (``smoother``, ``smoother_notorque``).  Metrics (:func:`bayes_proprio.metrics.accuracy`): ``force_err_g``,
-``s_c_err_mm`` (in contact), ``tip_err_mm`` (without contact), ``coverage95`` and ``nees``.
+``s_c_err_mm`` (in contact), ``tip_err_mm`` (without contact), ``coverage95`` (also split into
+``coverage95_force`` and ``coverage95_s_c``) and ``nees``.
 
 Issue 4's targets: force error <= 0.9 g on tip loads and <= 1.5 g on body contacts; s_c error
 <= 0.6 mm on active contacts and <= 0.4 mm after a reciprocating reset; tip error <= 0.3 mm
@@ -92,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="folder for the JSON figures (default: out/bench)")
     a = p.parse_args(argv)
     res = run(a.quick, a.scenario, a.duration, a.workers)
-    keys = ("force_err_g", "s_c_err_mm", "tip_err_mm", "coverage95", "nees", "s_c_err_after_reset_mm")
+    keys = ("force_err_g", "s_c_err_mm", "tip_err_mm", "coverage95", "coverage95_force", "coverage95_s_c", "nees",
+            "s_c_err_after_reset_mm")
     print(f"{'scenario':22s} {'estimator':18s} " + " ".join(f"{k[:12]:>12s}" for k in keys))
     for sc, per in res.items():
         if sc.startswith("_"):

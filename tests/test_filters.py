@@ -151,3 +151,17 @@ def test_nis_monitor_bounds():
     for _ in range(200):
         slight.add(float(1.2 * rng.chisquare(8)), 8)
     assert slight.statistic[0] > slight.quantile(slight.statistic[1]) and not slight.mismatch
+
+
+def test_nis_monitor_tests_contacts_only(ncr):
+    """A free bend against a design 5% too stiff: the post-fit NIS is well above its dof (the model
+    cannot explain the displacements), but without contact that is a design error for the
+    calibration, not a second contact, and no estimate is flagged."""
+    free, _ = stream(ncr.scaled(stiffness=0.95, cable_modulus=0.95), duration=2.0, contacts=[], seed=5)
+    est = OnlineEstimator(ncr, kind="ekf", side=-1.0, nis_window=200)
+    out = list(est.run(free))
+    nis = np.array([e.nis for e in out if e.nis_dof > 0])
+    dof = np.array([e.nis_dof for e in out if e.nis_dof > 0])
+    assert nis.sum() / dof.sum() > 2.0
+    assert not any("nis-mismatch" in e.status for e in out)
+    assert est.nis_monitor.statistic[1] == 0  # nothing entered the window

@@ -21,7 +21,9 @@ The model's own error (a design a few percent off) is systematic, so the update 
 per correlation time (``NoiseModel.model_correlation_s``) instead of once per update; the NIS
 reported in every estimate, and tested by the monitor, is that of the post-fit residual against
 the noise with the model error counted once (``nis_reference="model"``) or the sensors alone
-(``"sensor"``).  Measured on the twin (design 1-3% off): with ``"model"`` it stays quiet on
+(``"sensor"``).  The monitor tests contacts only (its window restarts at every onset and
+offset): in free motion a design a few percent off raised it on the twin's free bends (NIS per
+degree of freedom 1.3-3.9), which is the calibration's business, not a second contact.  Measured on the twin (design 1-3% off): with ``"model"`` it stays quiet on
 single contacts but does not separate the two-contact scenario either; with ``"sensor"`` it
 separates two contacts from one on an exactly known design (tests/test_filters.py) but fires on
 single contacts against the twin.  From base sensing alone a second contact is hidden in the
@@ -81,6 +83,12 @@ class NISMonitor:
         self._dof = 0
         self._ppf: dict[int, float] = {}
         self._z = float(stats.norm.ppf(1.0 - self.alpha))
+
+    def reset(self) -> None:
+        """Empty the window (a contact began or ended: the question the test asks changed)."""
+        self._nis.clear()
+        self._sum = 0.0
+        self._dof = 0
 
     def add(self, nis: float, dof: int) -> None:
         if np.isfinite(nis) and dof > 0:
@@ -314,6 +322,7 @@ class OnlineEstimator:
             elif self.in_contact and self._below >= self.offset_updates:
                 self.in_contact = False
                 self.regime.contact_offset()
+                self.nis_monitor.reset()
                 if self.offset_calibration is not None:  # the force decays below the threshold first
                     self._learn_from = t + self.offset_calibration.holdoff_s
                 self.counters.offsets += 1
@@ -362,7 +371,8 @@ class OnlineEstimator:
             if ok:
                 updates += streams
                 nis, dof = self._nis_white, len(z)
-                self.nis_monitor.add(nis, dof)
+                if self.in_contact:
+                    self.nis_monitor.add(nis, dof)
                 self.counters.updates += 1
             else:
                 status = "solve-failed"
@@ -375,7 +385,8 @@ class OnlineEstimator:
                 self.core.P[i, i] += short
         return Estimate(t=t, mean=self.core.x.copy(), cov=self.core.P.copy(), layout=self.layout,
                         in_contact=self.in_contact, regime=regime, updates=tuple(updates), nis=nis, nis_dof=dof,
-                        tip_position=tip, status=status if not self.nis_monitor.mismatch else status + ";nis-mismatch")
+                        tip_position=tip, status=status + ";nis-mismatch" if self.in_contact and self.nis_monitor.mismatch
+                        else status)
 
     def apply_design(self, design: RobotDesign, offset_std: np.ndarray | None = None) -> None:
         """Use ``design`` from now on (the chain, the measurement model, the decoupling and the
@@ -403,6 +414,7 @@ class OnlineEstimator:
             if cal.blocks > self._applied_blocks:  # the offsets learnt without contact, from this contact on
                 self._apply_calibration(self._t)
         wc = decouple(self.design, w_raw, self._tension, self.bias)
+        self.nis_monitor.reset()
         mode = self.regime.contact_onset()
         eta = self.core.x[self.layout.eta]
         b = self.baseline.estimate(T, wc, disp, eta=eta)
