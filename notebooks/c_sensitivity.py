@@ -108,6 +108,14 @@ def metrics(sweep: str, level: float) -> dict:
 
 SWEEPS = {"noise": NOISE, "friction": FRICTION, "stiffness": STIFFNESS, "offset": OFFSET}
 table = {sw: {str(v): metrics(sw, v) for v in levels} for sw, levels in SWEEPS.items()}
+
+# the offset sweep again with the online offset calibration on (the estimator's default): the
+# free bend before the push calibrates the offsets from the torque channels
+cal_specs = [RunSpec(i, variants[("offset", f)]) for i, f in enumerate(OFFSET)]
+cal_batch = run_batch(cal_specs, ("ukf",), workers=WORKERS, noise="matched")
+table["offset_calibrated"] = {str(f): {k: rec.metrics["ukf"][k] for k in ("force_err_g", "s_c_err_mm", "coverage95",
+                                                                         "nees")}
+                              for f, rec in zip(OFFSET, cal_batch.runs)}
 for sw, per in table.items():
     print(f"--- {sw}")
     print(f"{'factor':>8s} {'|F| err [g]':>12s} {'s_c err [mm]':>13s} {'coverage':>9s} {'NEES':>6s}")
@@ -119,6 +127,10 @@ fig, axes = plt.subplots(2, 4, figsize=(12, 5), sharey="row")
 for j, (sw, levels) in enumerate(SWEEPS.items()):
     axes[0, j].plot(levels, [table[sw][str(v)]["force_err_g"] for v in levels], "o-")
     axes[1, j].plot(levels, [table[sw][str(v)]["s_c_err_mm"] for v in levels], "s-", color="tab:orange")
+    if sw == "offset":
+        axes[1, j].plot(levels, [table["offset_calibrated"][str(v)]["s_c_err_mm"] for v in levels], "s--",
+                        color="tab:green", label="offsets calibrated online")
+        axes[1, j].legend(fontsize=8)
     axes[1, j].set_xlabel(f"{sw} factor")
     for ax in axes[:, j]:
         ax.grid(alpha=0.3)
@@ -144,8 +156,12 @@ plt.show()
 #   offset error leaves a moment error of the order of the contact's own moment, and the
 #   filter, whose noise model allows for 1 % (`NoiseModel.model_offset_rel`), becomes
 #   overconfident (coverage and NEES in the table).
+# * **Offsets calibrated online** (`offset_calibrated`, the estimator's default
+#   `self_calibrate_offsets=True`, `bayes_proprio.filters.offsets`): without contact the
+#   decoupled moment is linear in the offsets' errors, so the free bend before the push
+#   calibrates them, and the location error no longer grows with the offset error.
 
 # %%
 RESULTS = {"notebook": "c_sensitivity", "sweeps": table, "levels": {k: list(v) for k, v in SWEEPS.items()},
-           "n_runs": len(batch), "wall_s": time.perf_counter() - T_START}
+           "n_runs": len(batch) + len(cal_batch), "wall_s": time.perf_counter() - T_START}
 print(json.dumps(RESULTS, indent=1, sort_keys=True))

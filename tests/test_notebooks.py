@@ -143,6 +143,9 @@ def test_c_sensitivity(kernel_env):
     for design in ("stiffness", "offset"):  # a larger design error, a larger location error
         e = [sw[design][str(k)]["s_c_err_mm"] for k in lv[design]]
         assert all(a < b for a, b in zip(e, e[1:])), (design, e)
+    # calibrated online from the free bend, a 10% offset error leaves a fraction of its raw effect
+    worst = str(lv["offset"][-1])
+    assert sw["offset_calibrated"][worst]["s_c_err_mm"] < 0.3 * sw["offset"][worst]["s_c_err_mm"], sw
 
 
 def test_d_reset_passive_active(kernel_env):
