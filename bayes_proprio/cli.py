@@ -206,6 +206,11 @@ def _cmd_filter(args: argparse.Namespace) -> int:
     c = est.counters
     print(f"{n} estimates ({c.updates} updates, {c.rejected} rejected, {c.onsets} contact onsets, {c.offsets} offsets); "
           f"skipped samples {c.skipped}; written to {args.session}:/estimates/{args.name or est.kind}")
+    sm = est.summary()
+    if sm["offset_calibration_blocks"]:
+        print("cable offsets calibrated from the contact-free torque channels [mm]: "
+              + ", ".join(f"{d0:+.4f} -> {d:+.4f} (std {sd:.4f})" for d0, d, sd in
+                          zip(sm["nominal_offsets_mm"], sm["offsets_mm"], sm["offsets_std_mm"])))
     return EXIT_OK if c.rejected == 0 else EXIT_FAILED
 
 

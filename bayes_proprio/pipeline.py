@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Iterable, Protocol, TextIO, runtime_checkable
+from typing import Callable, Iterable, Protocol, TextIO, runtime_checkable
 
 import numpy as np
 
@@ -79,14 +79,18 @@ class SessionSink:
     """Writes estimates into ``path`` under ``/estimates/<name>`` when closed.
 
     Stored: ``t``, ``mean``, ``cov`` and, as extras, ``in_contact``, per-cable ``regime`` codes,
-    ``contact_mode``, ``nis``, ``nis_dof``, ``tip_pos`` and the 95% bounds ``lo95``/``hi95``.
+    ``contact_mode``, ``nis``, ``nis_dof``, ``tip_pos`` and the 95% bounds ``lo95``/``hi95``;
+    ``meta`` and, evaluated at the close, ``meta_at_close()`` (e.g.
+    :meth:`~bayes_proprio.filters.online.OnlineEstimator.summary`) in the metadata.
     """
 
-    def __init__(self, path: str | Path, name: str, meta: dict | None = None, overwrite: bool = True):
+    def __init__(self, path: str | Path, name: str, meta: dict | None = None, overwrite: bool = True,
+                 meta_at_close: Callable[[], dict] | None = None):
         self.path = Path(path)
         self.name = name
         self.meta = dict(meta or {})
         self.overwrite = overwrite
+        self.meta_at_close = meta_at_close  # e.g. the estimator's summary, known only at the end
         self._rows: list[Estimate] = []
 
     def write(self, estimate: Estimate) -> None:
@@ -111,7 +115,8 @@ class SessionSink:
         }
         write_estimates(self.path, self.name, np.array([e.t for e in r]), np.array([e.mean for e in r]),
                         np.array([e.cov for e in r]), r[0].layout.labels, extra=extra,
-                        meta=self.meta, overwrite=self.overwrite)
+                        meta={**self.meta, **(self.meta_at_close() if self.meta_at_close else {})},
+                        overwrite=self.overwrite)
 
 
 def run_online(samples: Iterable | Driver, estimator: OnlineEstimator, sinks: Iterable[EstimateSink],
@@ -175,7 +180,8 @@ def filter_session(path: str | Path, kind: str = "ukf", use_torques: bool = True
     est = OnlineEstimator(design, kind=kind, use_torques=use_torques, side=side, **estimator_kw)
     name = name or (kind if use_torques else f"{kind}_notorque")
     sinks: list[EstimateSink] = [SessionSink(path, name, meta={"estimator": kind, "use_torques": use_torques,
-                                                              "side": side, "design": design.name})]
+                                                              "side": side, "design": design.name},
+                                             meta_at_close=est.summary)]
     if console:
         sinks.append(ConsoleSink())
     total = sum(len(v.t) for v in session.streams.values())

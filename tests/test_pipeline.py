@@ -44,7 +44,15 @@ def test_cli_filter_writes_estimates(recorded, capsys):
     assert est.extra["in_contact"][-1] and not est.extra["in_contact"][0]
     assert abs(est.mean[-1, 3] - 13.0) < 1.0
     assert np.all(est.extra["lo95"] <= est.mean + 1e-12) and np.all(est.mean <= est.extra["hi95"] + 1e-12)
-    assert "estimates" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "estimates" in out
+    # the estimator's summary is stored with the estimates: counters and the offsets it used,
+    # calibrated from the free bend before the contact (the recorded truth is the nominal design)
+    meta = est.meta
+    assert meta["counters"]["onsets"] >= 1 and meta["offset_calibration_blocks"] > 100
+    assert np.allclose(meta["offsets_mm"], meta["nominal_offsets_mm"], rtol=5e-3)
+    assert meta["offsets_std_mm"][0] < 0.01 * abs(meta["nominal_offsets_mm"][0])
+    assert "cable offsets calibrated" in out
 
 
 def test_cli_filter_bad_file(tmp_path, capsys):

@@ -251,6 +251,18 @@ class OnlineEstimator:
         self._applied_at, self._applied_blocks = -np.inf, 0
         self.calibration_interval_s = 0.5  # without contact, calibrated offsets are applied this often [s]
 
+    def summary(self) -> dict:
+        """What the estimator did, JSON-serialisable: the counters and the cable offsets in use
+        (nominal, applied [mm], and the calibration's standard deviations and blocks)."""
+        cal = self.offset_calibration
+        c = self.counters
+        return {"counters": {"samples": dict(c.samples), "skipped": dict(c.skipped), "updates": c.updates,
+                             "rejected": c.rejected, "onsets": c.onsets, "offsets": c.offsets},
+                "nominal_offsets_mm": [c_.offset for c_ in self.nominal_design.cables],
+                "offsets_mm": [c_.offset for c_ in self.design.cables],
+                "offsets_std_mm": self.model.offset_std.tolist(),
+                "offset_calibration_blocks": 0 if cal is None else int(cal.blocks)}
+
     # ------------------------------------------------------------------ streaming
     def run(self, samples: Iterable[Sample]) -> Iterator[Estimate]:
         """Estimates for a time-ordered sample stream (one per update)."""
