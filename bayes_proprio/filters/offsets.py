@@ -36,6 +36,7 @@ from collections import deque
 
 import numpy as np
 
+from ..decoupling import cable_jacobian
 from ..design import RobotDesign
 from ..errors import InputError, ShapeError
 from ..measurement import NoiseModel
@@ -95,12 +96,12 @@ class OffsetSelfCalibration:
         # d M^in / d (d_a T_a): the moment of a unit pull per mm of offset, (3, n_cab)
         self._dm = np.cross(R[:, 0], dirs).T
         self._d = np.array([c.offset for c in design.cables], float)
-        self._J_m = np.vstack([np.cross(np.array([c.offset, 0.0, 0.0]) @ R.T + design.ft_sensor.offset, e)
-                               for c, e in zip(design.cables, dirs)]).T  # (3, n_cab): dM^in/dT
+        self._J_m = cable_jacobian(design)[3:]  # (3, n_cab): dM^in/dT, the decoupling's own
         scale = np.maximum(np.abs(self._d), 1e-9)
         self._info0 = np.diag(1.0 / (self.prior_rel * scale) ** 2)
         self._floor_var = (self.floor_rel * scale) ** 2
-        self._Vi: dict[int, np.ndarray] = {}  # block noise information per F/T sample count
+        # per F/T sample count: the block noise's information and the errors-in-variables terms
+        self._Vi: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.reset()
 
     def reset(self) -> None:

@@ -23,7 +23,8 @@ reported in every estimate, and tested by the monitor, is that of the post-fit r
 the noise with the model error counted once (``nis_reference="model"``) or the sensors alone
 (``"sensor"``).  The monitor tests contacts only (its window restarts at every onset and
 offset): in free motion a design a few percent off raised it on the twin's free bends (NIS per
-degree of freedom 1.3-3.9), which is the calibration's business, not a second contact.  Measured on the twin (design 1-3% off): with ``"model"`` it stays quiet on
+degree of freedom 1.3-3.9), which is the calibration's business, not a second contact.
+Measured on the twin (design 1-3% off): with ``"model"`` it stays quiet on
 single contacts but does not separate the two-contact scenario either; with ``"sensor"`` it
 separates two contacts from one on an exactly known design (tests/test_filters.py) but fires on
 single contacts against the twin.  From base sensing alone a second contact is hidden in the
@@ -31,8 +32,8 @@ design error: the paper's equivalent single contact.
 
 Without contact the torque channels calibrate the cable offsets (:mod:`.offsets`); at every
 onset, and every 0.5 s without contact, the estimator switches to the calibrated design
-(``self_calibrate_offsets``).  Against the
-twin this removes most of the ``s_c`` error a few-percent design error causes (bench accuracy).
+(``self_calibrate_offsets``).  Against the twin this removes most of the ``s_c`` error that a
+design a few percent off causes (``docs/filters.md``).
 
 Flagged samples (NaN, saturated, malformed) are counted in :attr:`OnlineEstimator.counters` and
 skipped: they never crash the stream.
