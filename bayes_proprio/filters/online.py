@@ -47,7 +47,7 @@ from typing import Iterable, Iterator
 import numpy as np
 from scipy import stats
 
-from ..decoupling import decouple
+from ..decoupling import cable_jacobian, decouple
 from ..design import RobotDesign
 from ..estimates import Estimate
 from ..measurement import MeasurementModel, NoiseModel
@@ -246,6 +246,7 @@ class OnlineEstimator:
         self.sensitivity_every = 10
         self.counters = Counters()
         self.nominal_design = design
+        self._nominal_moment_jacobian = cable_jacobian(design)[3:]  # dM^in/dT with the nominal offsets
         self.offset_calibration = (OffsetSelfCalibration(design, self.model.noise_model)
                                    if self_calibrate_offsets and use_torques else None)
         self._learn_from = -np.inf  # no calibration blocks before this time (after a contact) [s]
@@ -280,7 +281,7 @@ class OnlineEstimator:
         """
         st = sample.stream
         self.counters.samples[st.value] += 1
-        if sample.flags & _SKIP:
+        if sample.flags and sample.flags & _SKIP:  # most samples are OK (0): skip the enum arithmetic
             self.counters.skipped[st.value] += 1
             return None
         if st is Stream.WRENCH:
@@ -345,9 +346,10 @@ class OnlineEstimator:
             # contact-free and below the contact threshold: the decoupled moment is what the
             # nominal offsets missed (decoupled with the nominal design, whatever is applied now);
             # committed after the calibration's hold-off, dropped if a contact is detected first
-            wn = wc if self.design is self.nominal_design else decouple(self.nominal_design, w_raw, self._tension,
-                                                                        self.bias)
-            cal.add(wn[3:], self._tension, n_ft, t)
+            # (W^in is linear in T: the nominal moment is one product, not a second decoupling)
+            m_nom = wc[3:] if self.design is self.nominal_design else \
+                w_raw[3:] - self.bias[3:] - self._nominal_moment_jacobian @ self._tension
+            cal.add(m_nom, self._tension, n_ft, t)
             cal.commit(t)
             if cal.blocks > self._applied_blocks and t >= self._applied_at + self.calibration_interval_s:
                 # the shape without contact (the tip) uses the offsets too: refresh them now and then
@@ -478,23 +480,25 @@ class OnlineEstimator:
                 w = w[0]  # a batch of another size: start every row from its mean's solution
             Zall, batch = m.predict(X, Tb, streams, on, w)
             Z = Zall[:ns]
-            if not np.all(np.isfinite(Z)):
+            if not np.isfinite(Z).all():
                 return False, np.full(3, np.nan)
             if refresh:
                 self._sens = (batch.displacements[ns:] - batch.displacements[0]).T / self._dT
             R, Rw = self._noises(streams, n_ft, n_enc, batch, T)
             if not keep.all():
-                z, Z, R, Rw = z[keep], Z[:, keep], R[np.ix_(keep, keep)], Rw[np.ix_(keep, keep)]
+                k = np.flatnonzero(keep)
+                z, Z, R, Rw = z[k], Z[:, k], R[k[:, None], k], Rw[k[:, None], k]
             ok = self.core.update_batched(z, R, lambda s: Z, sigmas=sig)
         else:
             hx, H, batch = m.jacobian(self.core.x, T, streams, on, self._warm)  # always dim + 1 rows
-            if not (np.all(np.isfinite(hx)) and np.all(np.isfinite(H))):
+            if not (np.isfinite(hx).all() and np.isfinite(H).all()):
                 return False, np.full(3, np.nan)
             if refresh:
                 self._sens = m.tension_sensitivity(batch, T, self.core.x, 0, on)
             R, Rw = self._noises(streams, n_ft, n_enc, batch, T)
             if not keep.all():
-                z, hx, H, R, Rw = z[keep], hx[keep], H[keep], R[np.ix_(keep, keep)], Rw[np.ix_(keep, keep)]
+                k = np.flatnonzero(keep)
+                z, hx, H, R, Rw = z[k], hx[k], H[k], R[k[:, None], k], Rw[k[:, None], k]
             ok = self.core.update_linearised(z, R, hx, H)
         if ok:
             # the monitor's statistic: the post-fit residual r = y - H dx (what the update could

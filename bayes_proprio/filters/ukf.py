@@ -77,7 +77,7 @@ class BatchedUKF(UnscentedKalmanFilter):
         """
         sig = self.sigma_points() if sigmas is None else sigmas
         Z = np.asarray(hx_batch(sig), dtype=float)
-        if not np.all(np.isfinite(Z)):
+        if not np.isfinite(Z).all():
             return False
         zp, S = unscented_transform(Z, self.Wm, self.Wc, R)
         dX = sig - self.x
