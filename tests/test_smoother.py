@@ -405,3 +405,23 @@ def test_slide_starts_and_the_s_c_floor():
     np.testing.assert_allclose(out[:, 3, 3], [0.16, 0.01, 0.16])
     np.testing.assert_array_equal(np.delete(out.reshape(3, -1), 21, axis=1), np.delete(cov.reshape(3, -1), 21, axis=1))
     assert floor_s_c_std(cov, np.ones(3, bool), 3, 0.0) is cov
+
+
+def test_the_smoother_calibrates_the_offsets_from_the_contact_free_keyframes(ncr, ncr_model):
+    """Truth with offsets 2% short: the smoother calibrates them from the free bend (and the end
+    of the session after the contact) before smoothing, and smooths with them; off, it keeps the
+    nominal offsets and places the contact worse."""
+    truth = ncr.scaled(offset=0.98)
+    samples, tr = stream(truth, duration=2.4, contacts=[(F_TRUE, S_TRUE, -1.0)], onset=1.4, seed=6)
+    d_nom = np.array([c.offset for c in ncr.cables])
+    res = {}
+    for cal in (True, False):
+        res[cal] = SessionSmoother(ncr, chain=ncr_model, self_calibrate_offsets=cal).run(samples)
+    on = res[True].diagnostics
+    assert on["offsets_mm"][0] / d_nom[0] == pytest.approx(0.98, abs=2e-3)
+    assert on["offsets_std_mm"][0] < 0.005 * abs(d_nom[0])
+    assert res[False].diagnostics["offsets_mm"] == pytest.approx(d_nom.tolist())
+    assert res[False].diagnostics["offsets_std_mm"] is None
+    late = res[True].t > 1.9
+    err = {k: np.mean(np.abs(r.mean[late, 3] - S_TRUE)) for k, r in res.items()}
+    assert err[True] < 0.5 * err[False], err
