@@ -107,3 +107,32 @@ def test_online_estimator_learns_the_offsets_before_a_contact_and_uses_them(ncr)
     off = OnlineEstimator(ncr, kind="ekf", side=-1.0, self_calibrate_offsets=False)
     list(off.run(samples))
     assert off.design is ncr and off.offset_calibration is None
+
+
+def test_a_moment_bias_left_by_the_tare_is_not_read_as_an_offset_error(ncr):
+    """0.05 N*mm of moment bias (a tare off by a few counts, or drift): with the bias term the
+    offsets come from how the moment varies with the tension, and the bias is reported."""
+    truth = ncr.scaled(offset=0.98)
+    T = np.column_stack([np.linspace(0.3, 1.5, 3000), np.zeros(3000)])
+    d_nom = np.array([c.offset for c in ncr.cables])
+    bias = np.array([0.0, 0.05, 0.0])
+    ratios, sds = {}, {}
+    for bias_std in (0.1, None):
+        cal = OffsetSelfCalibration(ncr, NoiseModel(), floor_rel=0.0, bias_std=bias_std)
+        rng = np.random.default_rng(0)
+        for t in T:
+            w = cable_wrench(truth, t) + np.concatenate([np.zeros(3), bias]) + rng.normal(0, cal.noise.ft_std, 6) / 2
+            t_meas = t + rng.normal(0, cal.noise.tension_std, 2)
+            cal.add(decouple(ncr, w, t_meas)[3:], t_meas, 4)
+        ratios[bias_std] = cal.offsets[0] / d_nom[0]
+        sds[bias_std] = cal.std[0] / d_nom[0]
+        if bias_std is not None:
+            np.testing.assert_allclose(cal.moment_bias, bias, atol=0.01)
+        else:
+            assert cal.moment_bias is None
+    # within 3 of its reported standard deviations (0.18%: the bias term costs information; over
+    # eight noise seeds the estimate's spread was 0.17% and its mean 0.9807)
+    assert abs(ratios[0.1] - 0.98) < 3 * sds[0.1], (ratios, sds)
+    assert abs(ratios[None] - 0.98) > 10 * sds[None], (ratios, sds)  # the bias became an offset error
+    with pytest.raises(InputError, match="bias_std"):
+        OffsetSelfCalibration(ncr, bias_std=0.0)

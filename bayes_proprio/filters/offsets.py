@@ -5,9 +5,10 @@ The decoupling (:mod:`bayes_proprio.decoupling`) removes the cables' moment
 design's cable offsets ``d_a``.  Without contact the decoupled moment is what that removal
 missed; it is linear in the offsets' errors ``delta_a = d_a^true - d_a``:
 
-.. math::  M^C = \sum_a \big((R e_x) \times e_a\big)\, T_a\, \delta_a + v = A(T)\,\delta + v,
+.. math::  M^C = \sum_a \big((R e_x) \times e_a\big)\, T_a\, \delta_a + b + v = A(T)\,\delta + b + v,
 
-so every contact-free F/T block is one linear measurement of ``delta``.  A Gaussian prior
+with ``b`` a constant moment bias (what the tare left), so every contact-free F/T block is one
+linear measurement of ``delta`` and ``b``.  A Gaussian prior
 ``delta ~ N(0, (prior_rel d)^2)`` and the blocks' noise ``v`` (F/T noise over the block and
 the tension noise through the decoupling) give the posterior in information form,
 
@@ -65,6 +66,13 @@ class OffsetSelfCalibration:
         (default 0.25), and :meth:`discard` drops the pending ones: a contact is detected only
         when its force has risen above the noise, and the moment of a force still below the
         threshold (0.01 N on a 13 mm lever) would bias the offsets by percents.
+    bias_std : float or None
+        Prior standard deviation of a constant moment bias estimated alongside [N*mm] (default
+        0.1; None: no bias term).  What the tare left or the sensor drifted would otherwise be
+        read as an offset error (0.05 N*mm at 1 N of tension is 4% of a 1.3 mm offset); with
+        the bias term the offsets are learnt from how the moment *varies* with the tensions.
+        The estimators apply it with the offsets (:attr:`moment_bias`): the two together are
+        what fits the contact-free moments.
     min_tension_n : float
         A cable enters the regression only above this tension [N] (default 0.2, ten times the
         load cell's noise).  The measured tension is both the regressor and, through the
@@ -74,7 +82,8 @@ class OffsetSelfCalibration:
     """
 
     def __init__(self, design: RobotDesign, noise: NoiseModel | None = None, prior_rel: float | None = None,
-                 floor_rel: float = 0.002, min_tension_n: float = 0.2, holdoff_s: float = 0.25):
+                 floor_rel: float = 0.002, min_tension_n: float = 0.2, holdoff_s: float = 0.25,
+                 bias_std: float | None = 0.1):
         self.design = design
         self.noise = noise or NoiseModel()
         if prior_rel is None:
@@ -91,6 +100,10 @@ class OffsetSelfCalibration:
             raise InputError(f"holdoff_s = {holdoff_s!r} must be a time >= 0 [s]")
         self.holdoff_s = float(holdoff_s)
         self._pending: deque = deque()
+        if bias_std is not None and not (np.isfinite(bias_std) and bias_std > 0):
+            raise InputError(f"bias_std = {bias_std!r} must be a positive moment [N*mm], or None for no bias term")
+        self.bias_std = None if bias_std is None else float(bias_std)
+        self._nb = 0 if bias_std is None else 3  # bias unknowns after the n_cab offset errors
         R = design.ft_sensor.rotation
         dirs = np.array([c.exit_direction for c in design.cables]) @ R.T
         # d M^in / d (d_a T_a): the moment of a unit pull per mm of offset, (3, n_cab)
@@ -98,7 +111,8 @@ class OffsetSelfCalibration:
         self._d = np.array([c.offset for c in design.cables], float)
         self._J_m = cable_jacobian(design)[3:]  # (3, n_cab): dM^in/dT, the decoupling's own
         scale = np.maximum(np.abs(self._d), 1e-9)
-        self._info0 = np.diag(1.0 / (self.prior_rel * scale) ** 2)
+        prior_var = np.concatenate([(self.prior_rel * scale) ** 2, np.full(self._nb, self.bias_std or 1.0) ** 2])
+        self._info0 = np.diag(1.0 / prior_var)
         self._floor_var = (self.floor_rel * scale) ** 2
         # per F/T sample count: the block noise's information and the errors-in-variables terms
         self._Vi: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -106,9 +120,8 @@ class OffsetSelfCalibration:
 
     def reset(self) -> None:
         """Forget every block (back to the prior)."""
-        n = self.design.n_cables
         self._info = self._info0.copy()
-        self._vec = np.zeros(n)
+        self._vec = np.zeros(len(self._info0))
         self.blocks = 0
         self._pending.clear()
 
@@ -154,20 +167,30 @@ class OffsetSelfCalibration:
             # errors in variables: the tension noise nu is in the regressor A and, through the
             # decoupling (-J_m nu), in the moment; their expected products are removed
             c = self._Vi[n_ft] = (Vi, s2 * np.diag(self._dm.T @ Vi @ self._dm), s2 * np.diag(self._dm.T @ Vi @ self._J_m))
-        Vi, bias_info, bias_vec = c
-        self._info += A.T @ Vi @ A - np.diag(np.where(used, bias_info, 0.0))
-        self._vec += A.T @ Vi @ m + np.where(used, bias_vec, 0.0)
+        Vi, eiv_info, eiv_vec = c
+        H = np.hstack([A, np.eye(3)]) if self._nb else A  # [offset errors, moment bias]
+        n = len(T)
+        self._info += H.T @ Vi @ H
+        self._info[:n, :n] -= np.diag(np.where(used, eiv_info, 0.0))
+        self._vec += H.T @ Vi @ m
+        self._vec[:n] += np.where(used, eiv_vec, 0.0)
         self.blocks += 1
 
     @property
     def delta(self) -> np.ndarray:
         """Posterior mean of the offsets' errors (n_cab,) [mm]."""
-        return np.linalg.solve(self._info, self._vec)
+        return np.linalg.solve(self._info, self._vec)[: self.design.n_cables]
+
+    @property
+    def moment_bias(self) -> np.ndarray | None:
+        """Posterior mean of the constant moment bias (3,) [N*mm] (None without the bias term)."""
+        return np.linalg.solve(self._info, self._vec)[self.design.n_cables:] if self._nb else None
 
     @property
     def std(self) -> np.ndarray:
         """Posterior standard deviation of every offset (n_cab,) [mm], at least ``floor_rel`` of it."""
-        return np.sqrt(np.maximum(np.diag(np.linalg.inv(self._info)), self._floor_var))
+        n = self.design.n_cables
+        return np.sqrt(np.maximum(np.diag(np.linalg.inv(self._info))[:n], self._floor_var))
 
     @property
     def offsets(self) -> np.ndarray:

@@ -215,7 +215,8 @@ class OnlineEstimator:
         self.process_model = RegimeRandomWalk(self.layout, **(process or {}))
         # the contact decision is this estimator's (debounced block means); the baseline only locates it
         self.baseline = Algorithm1(self.model, use_torques=use_torques, threshold_sigma=0.0)
-        self.bias = np.zeros(6) if bias is None else np.asarray(bias, float)
+        self.tare_bias = np.zeros(6) if bias is None else np.asarray(bias, float)
+        self.bias = self.tare_bias.copy()  # the tare's, plus the moment bias the offset calibration finds
         self.regime = RegimeDetector(design.n_cables)
         self.nis_monitor = NISMonitor(nis_window)
         self.contact_sigma = float(contact_sigma)
@@ -263,7 +264,8 @@ class OnlineEstimator:
                 "nominal_offsets_mm": [c_.offset for c_ in self.nominal_design.cables],
                 "offsets_mm": [c_.offset for c_ in self.design.cables],
                 "offsets_std_mm": self.model.offset_std.tolist(),
-                "offset_calibration_blocks": 0 if cal is None else int(cal.blocks)}
+                "offset_calibration_blocks": 0 if cal is None else int(cal.blocks),
+                "moment_bias_nmm": None if cal is None or cal.moment_bias is None else cal.moment_bias.tolist()}
 
     # ------------------------------------------------------------------ streaming
     def run(self, samples: Iterable[Sample]) -> Iterator[Estimate]:
@@ -348,7 +350,7 @@ class OnlineEstimator:
             # committed after the calibration's hold-off, dropped if a contact is detected first
             # (W^in is linear in T: the nominal moment is one product, not a second decoupling)
             m_nom = wc[3:] if self.design is self.nominal_design else \
-                w_raw[3:] - self.bias[3:] - self._nominal_moment_jacobian @ self._tension
+                w_raw[3:] - self.tare_bias[3:] - self._nominal_moment_jacobian @ self._tension
             cal.add(m_nom, self._tension, n_ft, t)
             cal.commit(t)
             if cal.blocks > self._applied_blocks and t >= self._applied_at + self.calibration_interval_s:
@@ -418,8 +420,11 @@ class OnlineEstimator:
         self._sens = None
 
     def _apply_calibration(self, t: float) -> None:
+        # the offsets and the moment bias together are what fits the contact-free moments
         cal = self.offset_calibration
         self.apply_design(cal.calibrated_design(), cal.std)
+        if cal.moment_bias is not None:
+            self.bias = self.tare_bias + np.concatenate([np.zeros(3), cal.moment_bias])
         self._applied_at, self._applied_blocks = t, cal.blocks
 
     def _onset(self, T, w_raw, disp) -> None:

@@ -344,11 +344,11 @@ class SessionSmoother:
         streams = stream_arrays(source, self.design.n_cables)
         self._use_design(self.nominal_design)
 
-        def build():
-            return build_keyframes(streams, self.design, self.model, self.rate_hz, self.bias, self.contact_sigma,
+        def build(bias):
+            return build_keyframes(streams, self.design, self.model, self.rate_hz, bias, self.contact_sigma,
                                    self.onset_updates, self.offset_updates, self.backdate_contacts)
 
-        kf = build()
+        kf = build(self.bias)
         self.offset_calibration = None
         if self.self_calibrate_offsets and self.model.use_torques:
             cal = OffsetSelfCalibration(self.design, self.model.noise_model)
@@ -360,7 +360,11 @@ class SessionSmoother:
             if cal.blocks:
                 self.offset_calibration = cal
                 self._use_design(cal.calibrated_design(), cal.std)
-                kf = build()
+                # the offsets and the moment bias together are what fits the contact-free moments
+                bias = np.zeros(6) if self.bias is None else self.bias.copy()
+                if cal.moment_bias is not None:
+                    bias[3:] += cal.moment_bias
+                kf = build(bias)
         return kf
 
     def _use_design(self, design: RobotDesign, offset_std: np.ndarray | None = None) -> None:
@@ -469,6 +473,8 @@ class SessionSmoother:
                      "segments": [list(s) for s in plan.keyframes.segments],
                      "offsets_mm": [c.offset for c in self.design.cables],
                      "offsets_std_mm": None if self.offset_calibration is None else self.offset_calibration.std.tolist(),
+                     "moment_bias_nmm": (None if self.offset_calibration is None or self.offset_calibration.moment_bias
+                                         is None else self.offset_calibration.moment_bias.tolist()),
                      "time_front_end_s": t1 - t0, "time_back_end_s": t2 - t1, "time_shape_s": t3 - t2,
                      "time_total_s": t3 - t0})
         regimes = [it.regime for it in items]
