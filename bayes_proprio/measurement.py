@@ -272,6 +272,15 @@ class MeasurementModel:
                     if "moment" in streams else -1)
         return sensor[np.ix_(sel, sel)], model[np.ix_(sel, sel)], sel, "displacement" in streams, j_moment
 
+    def block_force_covariance_inf(self) -> np.ndarray:
+        """The part of the decoupled force's covariance (3, 3) [N^2] that does not average over
+        an F/T block: a block is decoupled with one tension sample, so the tension noise through
+        the decoupling and the white model error stay whole.  A block of ``n`` F/T samples has
+        ``noise(("force",), n_ft=n)`` = this + (``noise(("force",), n_ft=1)`` - this) / n."""
+        nm = self.noise_model
+        G = self._J_T[:3]
+        return np.eye(3) * nm.model_force_std**2 + nm.tension_std**2 * (G @ G.T)
+
     def tension_sensitivity(self, batch: ChainBatch, tensions: np.ndarray, x: np.ndarray, row: int = 0,
                             in_contact: bool = True, step: float = 1e-3) -> np.ndarray:
         """``dDelta_pred / dT`` (n_cab, n_cab) [mm/N] at state ``x`` by forward differences."""

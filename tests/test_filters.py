@@ -165,3 +165,23 @@ def test_nis_monitor_tests_contacts_only(ncr):
     assert nis.sum() / dof.sum() > 2.0
     assert not any("nis-mismatch" in e.status for e in out)
     assert est.nis_monitor.statistic[1] == 0  # nothing entered the window
+
+
+def test_the_contact_statistic_is_chi_with_three_dof_without_contact(ncr):
+    """The block's decoupled force against its covariance: the F/T noise averages over the block's
+    samples, the tension noise (one sample per block, through the decoupling) does not. Dividing
+    all of it by the count had made the statistic's median 2.1 instead of 1.54 and kept it above
+    the offset threshold (3) a quarter of the time, so contacts ended late or not at all."""
+    from scipy import stats
+
+    free, _ = stream(ncr, duration=1.5, contacts=[], seed=8)
+    est = OnlineEstimator(ncr, kind="ekf", side=-1.0)
+    m = []
+    for s in free:
+        if est.process(s) is not None and np.isfinite(est.contact_statistic):
+            m.append(est.contact_statistic)
+    m = np.array(m)
+    assert len(m) > 1500
+    assert abs(np.median(m) - stats.chi(3).median()) < 0.12, np.median(m)
+    assert np.mean(m > 3.0) < 2 * stats.chi(3).sf(3.0), np.mean(m > 3.0)
+    assert est.counters.onsets == 0

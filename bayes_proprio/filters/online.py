@@ -237,8 +237,10 @@ class OnlineEstimator:
         self._disp = _Accumulator(np.zeros(design.n_cables))
         self._last_disp: np.ndarray | None = None
         self._warm = None
-        self._force_R1 = self.model.noise(("force",), n_ft=1)
-        self._force_info1 = np.linalg.inv(self._force_R1)  # for the contact test of a block mean
+        self._force_info: dict[int, np.ndarray] = {}  # the contact test's information per F/T count
+        #: the last block's contact statistic: the Mahalanobis norm of its decoupled force (chi with
+        #: 3 dof without contact; the contact starts above contact_sigma, ends below half of it)
+        self.contact_statistic = float("nan")
         self._dT = 1e-3  # N, step of the tension sensitivity
         self._tip = np.full(3, np.nan)  # tip position of the last updated mean [mm]
         self._sens: np.ndarray | None = None  # dDelta/dT [mm/N] at the mean
@@ -323,7 +325,10 @@ class OnlineEstimator:
         # contact detection on the decoupled force (block mean)
         if n_ft:
             Fs = wc[:3]
-            m = np.sqrt(n_ft * (Fs @ self._force_info1 @ Fs))
+            info = self._force_info.get(n_ft)
+            if info is None:  # the F/T noise averages over the block, the tension's does not
+                info = self._force_info[n_ft] = np.linalg.inv(self.model.noise(("force",), n_ft=n_ft))
+            m = self.contact_statistic = float(np.sqrt(Fs @ info @ Fs))
             # hysteresis: a contact starts above contact_sigma and ends below half of it, so a
             # force that hovers at the threshold (a ramp) does not make the contact chatter
             threshold = self.contact_sigma * (0.5 if self.in_contact else 1.0)
@@ -414,8 +419,7 @@ class OnlineEstimator:
         self.model = MeasurementModel(self.chain, use_torques=self.model.use_torques, side=self.model.side,
                                       noise=self.model.noise_model, offset_std=offset_std)
         self.baseline = Algorithm1(self.model, use_torques=self.model.use_torques, threshold_sigma=0.0)
-        self._force_R1 = self.model.noise(("force",), n_ft=1)
-        self._force_info1 = np.linalg.inv(self._force_R1)
+        self._force_info = {}
         self._warm = None
         self._sens = None
 

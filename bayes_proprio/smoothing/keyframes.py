@@ -184,8 +184,9 @@ class Keyframes:
 
 def segment_contacts(t_tension: np.ndarray, t_wrench: np.ndarray, contact_force: np.ndarray, force_cov1: np.ndarray,
                      contact_sigma: float = 6.0, onset_updates: int = 8, offset_updates: int = 16,
-                     backdate: bool = True) -> list[tuple[float, float]]:
-    """Contact segments by the online estimator's debounced Mahalanobis rule.
+                     backdate: bool = True, force_cov_inf: np.ndarray | None = None) -> list[tuple[float, float]]:
+    """Contact segments by the online estimator's debounced Mahalanobis rule (a contact starts
+    above ``contact_sigma`` and ends below half of it, as online).
 
     Parameters
     ----------
@@ -198,6 +199,11 @@ def segment_contacts(t_tension: np.ndarray, t_wrench: np.ndarray, contact_force:
     backdate : bool
         Place onsets and offsets at the start of the run of intervals that triggered them
         (offline); else at the triggering update, as online.
+    force_cov_inf : ndarray (3, 3), optional
+        The part of ``force_cov1`` that does not average over a block's F/T samples [N^2]: the
+        block is decoupled with one tension sample, so the tension noise through the decoupling
+        (and the white model error) stays whole; a block of ``n`` samples has the covariance
+        ``force_cov_inf + (force_cov1 - force_cov_inf) / n`` (default: zero, all of it averages).
 
     Returns
     -------
@@ -214,12 +220,16 @@ def segment_contacts(t_tension: np.ndarray, t_wrench: np.ndarray, contact_force:
     j, F = j[inside], F[inside]
     n = np.bincount(j, minlength=nblk)
     S = np.column_stack([np.bincount(j, F[:, c], minlength=nblk) for c in range(3)])
-    info = np.linalg.inv(np.asarray(force_cov1, float))
+    C1 = np.asarray(force_cov1, float)
+    Cinf = np.zeros((3, 3)) if force_cov_inf is None else np.asarray(force_cov_inf, float)
+    info = np.linalg.inv(Cinf + (C1 - Cinf) / np.maximum(n, 1)[:, None, None])  # per block
     with np.errstate(invalid="ignore", divide="ignore"):
         Fm = S / n[:, None]
-        m = np.sqrt(np.maximum(n * np.einsum("bi,ij,bj->b", Fm, info, Fm), 0.0))
+        m = np.sqrt(np.maximum(np.einsum("bi,bij,bj->b", Fm, info, Fm), 0.0))
     has = n > 0
-    above = has & (m > contact_sigma)
+    above_on = has & (m > contact_sigma)
+    # the online hysteresis: a contact ends below half the threshold
+    above_off = has & (m > 0.5 * contact_sigma)
     segs: list[tuple[float, float]] = []
     on = False
     n_above = n_below = 0
@@ -228,7 +238,7 @@ def segment_contacts(t_tension: np.ndarray, t_wrench: np.ndarray, contact_force:
     for b in range(nblk):
         if not has[b]:
             continue
-        if above[b]:
+        if (above_off if on else above_on)[b]:
             if n_above == 0:
                 run_start = b
             n_above, n_below = n_above + 1, 0
@@ -305,7 +315,8 @@ def build_keyframes(streams: dict[Stream, StreamArrays], design: RobotDesign, mo
     Em, nE = _block_mean(block(E.t), E.values, K) if len(E) else (np.full((K, nc), np.nan), np.zeros(K, np.int64))
     # contact segments by the online rule
     R1 = model.noise(("force",), n_ft=1)
-    segs = segment_contacts(T.t, tW, Wc[:, :3], R1, contact_sigma, onset_updates, offset_updates, backdate)
+    segs = segment_contacts(T.t, tW, Wc[:, :3], R1, contact_sigma, onset_updates, offset_updates, backdate,
+                            model.block_force_covariance_inf())
     tk = t0 + dt * (np.arange(K) + 0.5)
     inc = np.zeros(K, bool)
     for a, b in segs:
