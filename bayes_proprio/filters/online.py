@@ -337,8 +337,7 @@ class OnlineEstimator:
             else:
                 self._below, self._above = self._below + 1, 0
             if not self.in_contact and self._above >= self.onset_updates:
-                self._onset(T, w_raw, self._last_disp)
-                wc = decouple(self.design, w_raw, self._tension, self.bias)  # the design may be calibrated now
+                wc = self._onset(T, w_raw, self._last_disp)  # decoupled anew: the design may be calibrated now
                 updates.append("baseline-init")
             elif self.in_contact and self._below >= self.offset_updates:
                 self.in_contact = False
@@ -414,8 +413,7 @@ class OnlineEstimator:
         """Use ``design`` from now on (the chain, the measurement model, the decoupling and the
         baseline), e.g. with calibrated offsets whose standard deviations [mm] are ``offset_std``."""
         self.design = design
-        self.chain = ChainModel(design, tol=self.chain.tol, max_iterations=self.chain.max_iterations,
-                                max_contacts=self.chain.max_contacts)
+        self.chain = self.chain.with_design(design)
         self.model = MeasurementModel(self.chain, use_torques=self.model.use_torques, side=self.model.side,
                                       noise=self.model.noise_model, offset_std=offset_std)
         self.baseline = Algorithm1(self.model, use_torques=self.model.use_torques, threshold_sigma=0.0)
@@ -431,7 +429,9 @@ class OnlineEstimator:
             self.bias = self.tare_bias + np.concatenate([np.zeros(3), cal.moment_bias])
         self._applied_at, self._applied_blocks = t, cal.blocks
 
-    def _onset(self, T, w_raw, disp) -> None:
+    def _onset(self, T, w_raw, disp) -> np.ndarray:
+        """Start a contact (re-initialised from Algorithm 1); returns the block's decoupled wrench
+        with the design in use from now on."""
         cal = self.offset_calibration
         if cal is not None:
             cal.discard()
@@ -444,7 +444,7 @@ class OnlineEstimator:
         b = self.baseline.estimate(T, wc, disp, eta=eta)
         self.counters.onsets += 1
         if not b.in_contact:
-            return
+            return wc
         lay = self.layout
         x = self.core.x.copy()
         x[lay.force] = b.force
@@ -460,6 +460,7 @@ class OnlineEstimator:
         P[lay.s_c, lay.s_c] = lay.length**2 / 12.0
         self.core.x, self.core.P = x, P
         self.in_contact = True
+        return wc
 
     def _noises(self, streams, n_ft, n_enc, batch, T):
         """The update's noise ``R`` and the one the NIS monitor tests against (``nis_reference``)."""

@@ -462,6 +462,11 @@ class ChainModel:
             inputs=dict(mode=mode, force=F, s_c=s, eta=e, in_contact=on, side=sd, displacements=D),
         )
 
+    def with_design(self, design: RobotDesign) -> "ChainModel":
+        """A model of ``design`` with this one's solver settings (tolerance, iteration limit,
+        contacts), e.g. after a calibration changed the offsets."""
+        return ChainModel(design, tol=self.tol, max_iterations=self.max_iterations, max_contacts=self.max_contacts)
+
     def solve_force_batch(self, tensions, force=None, s_c=None, eta=None, in_contact=None, side=None,
                           warm=None, reuse_jacobian: bool = True) -> ChainBatch:
         """Force-constraint mode for a batch of states.

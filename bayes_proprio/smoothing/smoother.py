@@ -372,9 +372,7 @@ class SessionSmoother:
         if design is self.design and offset_std is None:
             return
         self.design = design
-        self.chain = (self._nominal_chain if design is self.nominal_design else
-                      ChainModel(design, tol=self._nominal_chain.tol, max_iterations=self._nominal_chain.max_iterations,
-                                 max_contacts=self._nominal_chain.max_contacts))
+        self.chain = self._nominal_chain if design is self.nominal_design else self._nominal_chain.with_design(design)
         self.model = MeasurementModel(self.chain, use_torques=self.model.use_torques, side=self.model.side,
                                       noise=self.model.noise_model, offset_std=offset_std)
 
