@@ -239,7 +239,8 @@ def test_random_walk_variances_follow_the_regime(walk):
     dt = 0.01
     r = regime(CableRegime.PULLING_IN, CableRegime.STUCK)
     q = random_walk_variances(walk, dt, r, floor=1e-12)
-    np.testing.assert_allclose(q[:3], walk.sigma_force**2 * dt)
+    np.testing.assert_allclose(q[:3], np.square(walk.sigma_force) * dt)
+    assert q[0] == q[1] > q[2]  # the lateral force walks faster than the axial (filters/process.py)
     assert q[3] == pytest.approx(walk.sigma_s_c**2 * dt)
     assert q[4] == pytest.approx(walk.sigma_eta_pinned**2 * np.expm1(dt / walk.pin_time_s))
     assert q[5] == pytest.approx(walk.sigma_eta_stuck**2 * dt)

@@ -6,7 +6,7 @@ import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from bayes_proprio import GRAM_FORCE_N
-from bayes_proprio.filters.online import NISMonitor, OnlineEstimator
+from bayes_proprio.filters.online import NISMonitor, OnlineEstimator, post_fit_nis
 from bayes_proprio.filters.safeguards import guard_positive_definite, guarded_cholesky, symmetrize
 from bayes_proprio.filters.ukf import BatchedUKF
 from bayes_proprio.samples import Sample, Stream
@@ -39,6 +39,31 @@ def test_recovers_force_location_and_shape(ncr, session, kind):
     tip_true = truth["interp"](t[free], truth["tip"])
     assert np.linalg.norm(tip - tip_true, axis=1).mean() < 0.3  # mm
     assert est.counters.rejected == 0 and est.counters.onsets == 1
+
+
+def test_force_intervals_are_calibrated_on_a_static_force(ncr, session):
+    """Static true force: the lateral components' 95% intervals cover it about 95% of the time
+    (random walk at K = 0.95: sd ratio 0.97, 95.6%); the axial one, filtered hard against the
+    tension noise, is conservative (ratio 1/sqrt(2 - K) = 0.72 at K = 0.07: 99.4%)."""
+    samples, _ = session
+    out = [e for e in OnlineEstimator(ncr, kind="ukf", side=-1.0).run(samples) if e.t > 2.2]
+    err = np.array([e.mean[:3] for e in out]) - F_TRUE
+    sd = np.array([e.std[:3] for e in out])
+    inside = (np.abs(err) <= 1.96 * sd).mean(axis=0)
+    ratio = np.sqrt(np.mean((err / sd) ** 2, axis=0))
+    assert 0.92 <= inside[0] <= 0.98 and 0.92 <= inside[1] <= 0.98, inside
+    assert 0.88 <= ratio[0] <= 1.08 and 0.88 <= ratio[1] <= 1.08, ratio
+    assert inside[2] >= 0.97 and 0.5 <= ratio[2] <= 0.85, (inside, ratio)
+
+
+def test_process_noise_per_force_axis_is_validated(ncr):
+    from bayes_proprio.errors import InputError
+    from bayes_proprio.filters.process import RegimeRandomWalk
+    lay = OnlineEstimator(ncr).layout
+    np.testing.assert_allclose(RegimeRandomWalk(lay, sigma_force=0.2)._q_force, 0.04)
+    for bad in ((0.1, 0.2), (0.1, -0.1, 0.1), float("nan"), 0.0):
+        with pytest.raises(InputError, match="sigma_force"):
+            RegimeRandomWalk(lay, sigma_force=bad)
 
 
 def test_without_contact_s_c_is_unobservable(ncr):
@@ -143,6 +168,9 @@ def test_nis_monitor_bounds():
     assert not mon.mismatch
     for _ in range(50):
         mon.add(float(3 * rng.chisquare(8)), 8)
+    assert not mon.mismatch  # below the default ratio of 4
+    for _ in range(50):
+        mon.add(float(6 * rng.chisquare(8)), 8)
     assert mon.mismatch
     lo, hi = mon.bounds(8)
     assert lo < 8 < hi
@@ -151,6 +179,25 @@ def test_nis_monitor_bounds():
     for _ in range(200):
         slight.add(float(1.2 * rng.chisquare(8)), 8)
     assert slight.statistic[0] > slight.quantile(slight.statistic[1]) and not slight.mismatch
+
+
+def test_post_fit_nis_is_chi_square_from_the_sensor_noise():
+    """With the prior's error zero, the post-fit residual (I - HK) v normalised by (I - HK) Rw (.)^T
+    is chi-square with m dof; normalised by Rw alone (the shortcut) it is not."""
+    rng = np.random.default_rng(3)
+    n, m = 5, 8
+    H = rng.normal(size=(m, n))
+    P = np.diag(rng.uniform(0.5, 2.0, n))
+    L = rng.normal(size=(m, m)) * 0.3
+    Rw = L @ L.T + np.eye(m) * 0.1
+    R = 3.0 * Rw  # the filter's noise need not be the reference
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    v = rng.multivariate_normal(np.zeros(m), Rw, size=4000)
+    stat = np.array([post_fit_nis(vi, H, K, Rw) for vi in v])
+    assert stat.mean() == pytest.approx(m, rel=0.04)
+    A = np.eye(m) - H @ K
+    naive = np.einsum("ni,ij,nj->n", v @ A.T, np.linalg.inv(Rw), v @ A.T)
+    assert naive.mean() < 0.8 * m
 
 
 def test_nis_monitor_tests_contacts_only(ncr):

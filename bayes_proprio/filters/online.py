@@ -60,9 +60,42 @@ from .offsets import OffsetSelfCalibration
 from .process import RegimeRandomWalk
 from .ukf import BatchedUKF
 
-__all__ = ["NISMonitor", "OnlineEstimator"]
+__all__ = ["NISMonitor", "OnlineEstimator", "post_fit_nis"]
 
 _SKIP = SampleFlag.NAN | SampleFlag.SATURATED | SampleFlag.MALFORMED
+
+
+def post_fit_nis(y: np.ndarray, H: np.ndarray, K: np.ndarray, Rw: np.ndarray) -> float:
+    r"""NIS of the post-fit residual against the covariance the reference noise ``Rw`` gives it.
+
+    The residual the update leaves, ``r = (I - H K) y``, is what the state could not explain.
+    With ``z = h(x) + v``, ``v ~ N(0, Rw)`` and a prior error ``e^-``,
+
+    .. math::  r = A v - H (I - K H) e^-, \qquad A = I - H K,
+
+    and the statistic is ``r^T (A R_w A^T)^{-1} r``: chi-square with ``m`` degrees of freedom
+    from the sensors' part alone, plus what the prior's error leaves.  ``A R_w A^T`` (not
+    ``R_w``) because the updated state passes the noise on: a force that follows its F/T sample
+    carries the F/T noise, and the moment it predicts carries that noise times the lever arm.
+    The prior's term is left out: the filter's ``P^-`` carries the model error counted per
+    correlation time and would hide any mismatch; on a correctly modelled single contact the
+    statistic therefore runs above 1 per degree of freedom (about 2.7 on the exactly known
+    design of tests/test_filters.py, 7.4 with two contacts), which :class:`NISMonitor`'s
+    ``ratio`` allows for.
+
+    Parameters
+    ----------
+    y : (m,) innovation;  H : (m, n) measurement Jacobian (the UKF's ``Pxz^T P^-1``);
+    K : (n, m) gain;  Rw : (m, m) reference noise.
+    """
+    A = -(H @ K)
+    A.flat[:: len(y) + 1] += 1.0
+    r = A @ y
+    C = A @ Rw @ A.T
+    try:
+        return float(r @ np.linalg.solve(C, r))
+    except np.linalg.LinAlgError:
+        return float(r @ np.linalg.pinv(C) @ r)
 
 
 class NISMonitor:
@@ -72,10 +105,11 @@ class NISMonitor:
     freedom if the model explains the data; above its ``1 - alpha`` quantile the monitor flags a
     mismatch (e.g. two contacts seen by a single-contact model).  Over hundreds of updates that
     test alone rejects any model a few percent imperfect, so the windowed mean must also exceed
-    ``ratio`` times the degrees of freedom (a post-fit residual twice what the noise explains).
+    ``ratio`` times the degrees of freedom (default 4: a correctly modelled single contact runs
+    at about 2.7 per degree of freedom, two contacts at 7.4; :func:`post_fit_nis`).
     """
 
-    def __init__(self, window: int = 200, alpha: float = 1e-3, ratio: float = 2.0):
+    def __init__(self, window: int = 200, alpha: float = 1e-3, ratio: float = 4.0):
         self.window = int(window)
         self.alpha = float(alpha)
         self.ratio = float(ratio)
@@ -474,7 +508,7 @@ class OnlineEstimator:
         m = self.model
         on = self.in_contact
         nc = self.chain.n_cables
-        x_prior, P_prior = self.core.x.copy(), self.core.P.copy()
+        P_prior = self.core.P.copy()
         # dDelta/dT for R changes slowly: refresh it every `sensitivity_every` updates
         refresh = self._sens is None or self.counters.updates % self.sensitivity_every == 0
         if self.kind == "ukf":
@@ -511,15 +545,8 @@ class OnlineEstimator:
                 z, hx, H, R, Rw = z[k], hx[k], H[k], R[k[:, None], k], Rw[k[:, None], k]
             ok = self.core.update_linearised(z, R, hx, H)
         if ok:
-            # the monitor's statistic: the post-fit residual r = y - H dx (what the update could
-            # not explain, H linearised; for the UKF H = Pxz^T P^-1) against the white noise
-            dx = self.core.x - x_prior
-            if self.kind == "ukf":
-                Hdx = self.core.Pxz.T @ np.linalg.solve(P_prior, dx)
-            else:
-                Hdx = H @ dx
-            r = self.core.y - Hdx
-            self._nis_white = float(r @ np.linalg.solve(Rw, r))
+            H = self.core.Pxz.T @ np.linalg.inv(P_prior) if self.kind == "ukf" else H
+            self._nis_white = post_fit_nis(self.core.y, H, self.core.K, Rw)
         # next time, row i starts from this update's row i (sigma point i, or the i-th step)
         self._warm = batch
         tip = batch.tip[0]

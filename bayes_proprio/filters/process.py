@@ -2,7 +2,8 @@
 
 .. math::  x_{k+1} = x_k + w_k, \\qquad w_k \\sim \\mathcal N(0, Q(\\Delta t, \\text{regime}))
 
-* contact force: ``sigma_force`` [N/sqrt(s)]; contact location: ``sigma_s_c`` [mm/sqrt(s)];
+* contact force: ``sigma_force`` [N/sqrt(s)], one per axis of the sensor frame (or one for
+  all); contact location: ``sigma_s_c`` [mm/sqrt(s)];
 * friction state ``eta`` of a cable: free (``sigma_eta_stuck`` [1/sqrt(s)]) while the cable
   sticks, because a changing load redistributes static friction; *pinned* while it slides: the
   prediction pulls ``eta`` to the sign of the motion (+1 pulling in, -1 paying out) with a
@@ -10,6 +11,17 @@
   keeps its value.
 * without contact, the force is held at zero and ``s_c`` is unobservable: its variance is reset
   to that of a uniform distribution over the backbone, ``L^2/12``.
+
+Why the lateral force walks faster than the axial one (``sigma_force = (0.5, 0.5, 0.1)``).
+For a random walk with intensity ``q`` per update against a measurement of variance ``r``, the
+steady-state gain ``K`` solves ``K^2 / (1 - K) = q / r``; when the true force holds still the
+error variance is ``K r / (2 - K)`` while the filter reports ``K r``, so the 95% interval covers
+more than 95% (sd ratio ``1/sqrt(2 - K)``; ``docs/filters.md``).  The F/T measures ``F_x, F_y``
+directly (``r`` = (3.1 mN)^2 per update at 1.6 kHz): at 0.5 N/sqrt(s) ``K`` = 0.95, the filter
+follows the sensor and its interval is the sensor's (ratio 0.97, about 1 mN more error).
+``F_z`` carries the tension noise of every cable through the decoupling ((34 mN)^2): it needs
+the filtering (``K`` = 0.07 at 0.1 N/sqrt(s)), and its interval stays conservative (ratio
+0.72).  A scalar ``sigma_force`` applies to all three axes.
 """
 from __future__ import annotations
 
@@ -17,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from ..regime import CableRegime, Regime
 from ..state import StateLayout
 
@@ -28,11 +41,18 @@ class RegimeRandomWalk:
     """Random-walk process model with regime-dependent noise (see the module docstring)."""
 
     layout: StateLayout
-    sigma_force: float = 0.1
+    sigma_force: float | tuple[float, float, float] = (0.5, 0.5, 0.1)
     sigma_s_c: float = 1.0
     sigma_eta_stuck: float = 0.5
     sigma_eta_pinned: float = 0.02
     pin_time_s: float = 0.01  # time constant with which a sliding cable's eta goes to +-1
+
+    def __post_init__(self):
+        sf = np.asarray(self.sigma_force, float)
+        if sf.shape not in ((), (3,)) or not (np.isfinite(sf).all() and (sf > 0).all()):
+            raise InputError(f"sigma_force = {self.sigma_force!r} must be one positive intensity [N/sqrt(s)] or "
+                             "one per force axis (3,), e.g. (0.5, 0.5, 0.1)")
+        object.__setattr__(self, "_q_force", np.broadcast_to(sf**2, (3,)).copy())
 
     def Q(self, dt: float, regime: Regime) -> np.ndarray:
         """Process noise covariance over ``dt`` [s]."""
@@ -41,7 +61,7 @@ class RegimeRandomWalk:
     def _q_diag(self, dt: float, regime: Regime) -> np.ndarray:
         lay = self.layout
         q = np.zeros(lay.dim)
-        q[:3] = self.sigma_force**2 * dt
+        q[:3] = self._q_force * dt
         q[lay.s_c] = self.sigma_s_c**2 * dt
         q[4:] = np.where(regime.code() == 0, self.sigma_eta_stuck**2 * dt, 0.0)  # 0: CableRegime.STUCK
         return q
