@@ -47,7 +47,13 @@ class NoiseModel:
     model_displacement_std : float  model error of the predicted displacement [mm]
     model_displacement_rel : float  model error proportional to the displacement [-] (a design
         a few percent off, in stiffness, offsets or cable modulus, errs in proportion to the pull)
-    model_force_std : float  model error of the contact force [N]
+    model_force_std : float  white model error of the decoupled contact force [N] (default 0).
+        The decoupling is linear and exact in the tensions given the design's exit directions;
+        its real errors (an F/T calibration matrix's gain, an exit direction off by a fraction
+        of a degree) are systematic and proportional to the load, which a white floor does not
+        represent (not modelled).  The former 0.5 mN floor, not averaged over a 100 Hz
+        keyframe's F/T samples, made the smoother's lateral-force intervals 20% too wide
+        against the twin (coverage 0.98 instead of 0.95)
     model_moment_std : float  model error of the contact moment [N*mm]
     model_offset_rel : float  relative uncertainty of the cable offsets [-]: the decoupled moment
         errs by ``T d`` times it (the cables' own moments are removed with the design's offsets);
@@ -58,8 +64,8 @@ class NoiseModel:
         systematic, not white: over this time it repeats itself, so the model-error variances of
         the displacement and moment blocks are multiplied by the number of updates in it
         (``model_scale`` of :meth:`MeasurementModel.noise`) and are not averaged down by the
-        update rate.  The decoupled force is measured directly (step 1): its small model error
-        ``model_force_std`` stays white
+        update rate.  The decoupled force is measured directly (step 1): its model error
+        ``model_force_std``, if any, is white
     """
 
     ft_std: np.ndarray = field(default_factory=lambda: np.hypot(NANO17.noise_std, NANO17.resolution / np.sqrt(12)))
@@ -68,7 +74,7 @@ class NoiseModel:
     encoder_std: float = float(np.ravel(ENCODER.resolution)[0] / np.sqrt(12))
     model_displacement_std: float = 0.005
     model_displacement_rel: float = 0.02
-    model_force_std: float = 0.0005
+    model_force_std: float = 0.0
     model_moment_std: float = 0.02
     model_offset_rel: float = 0.01
     model_contact_position_std: float = 0.3
@@ -262,7 +268,7 @@ class MeasurementModel:
         sensor[:nc, :nc] = np.eye(nc) * nm.encoder_std**2 / n_encoder
         model[:nc, :nc] = np.eye(nc) * nm.model_displacement_std**2
         sensor[nc:, nc:] = np.diag(np.asarray(nm.ft_std, float) ** 2) / n_ft
-        # the decoupled force is measured directly: its small model error stays white
+        # the decoupled force is measured directly: its model error, if any, is white
         sensor[nc:nc + 3, nc:nc + 3] += np.eye(3) * nm.model_force_std**2
         model[nc + 3:, nc + 3:] = np.eye(3) * nm.model_moment_std**2
         idx = {"displacement": np.arange(nc), "force": np.arange(nc, nc + 3), "moment": np.arange(nc + 3, nc + 6)}

@@ -6,7 +6,7 @@ import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from bayes_proprio import GRAM_FORCE_N
-from bayes_proprio.filters.online import NISMonitor, OnlineEstimator, post_fit_nis
+from bayes_proprio.filters.online import NISMonitor, OnlineEstimator, reference_nis
 from bayes_proprio.filters.safeguards import guard_positive_definite, guarded_cholesky, symmetrize
 from bayes_proprio.filters.ukf import BatchedUKF
 from bayes_proprio.samples import Sample, Stream
@@ -181,21 +181,23 @@ def test_nis_monitor_bounds():
     assert slight.statistic[0] > slight.quantile(slight.statistic[1]) and not slight.mismatch
 
 
-def test_post_fit_nis_is_chi_square_from_the_sensor_noise():
-    """With the prior's error zero, the post-fit residual (I - HK) v normalised by (I - HK) Rw (.)^T
-    is chi-square with m dof; normalised by Rw alone (the shortcut) it is not."""
+def test_reference_nis_is_the_post_fit_residual_against_its_sensor_covariance():
+    """y^T Rw^-1 y equals the post-fit residual (I - HK) y against (I - HK) Rw (I - HK)^T, for a
+    gain made with another noise than the reference; with the prior's error zero it is chi-square
+    with m dof, while the residual against Rw alone (the shortcut) is not."""
     rng = np.random.default_rng(3)
     n, m = 5, 8
     H = rng.normal(size=(m, n))
     P = np.diag(rng.uniform(0.5, 2.0, n))
     L = rng.normal(size=(m, m)) * 0.3
     Rw = L @ L.T + np.eye(m) * 0.1
-    R = 3.0 * Rw  # the filter's noise need not be the reference
-    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
-    v = rng.multivariate_normal(np.zeros(m), Rw, size=4000)
-    stat = np.array([post_fit_nis(vi, H, K, Rw) for vi in v])
-    assert stat.mean() == pytest.approx(m, rel=0.04)
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + 3.0 * Rw)
     A = np.eye(m) - H @ K
+    v = rng.multivariate_normal(np.zeros(m), Rw, size=4000)
+    stat = np.array([reference_nis(vi, Rw) for vi in v])
+    post = np.einsum("ni,ij,nj->n", v @ A.T, np.linalg.inv(A @ Rw @ A.T), v @ A.T)
+    np.testing.assert_allclose(stat, post, rtol=1e-8)
+    assert stat.mean() == pytest.approx(m, rel=0.04)
     naive = np.einsum("ni,ij,nj->n", v @ A.T, np.linalg.inv(Rw), v @ A.T)
     assert naive.mean() < 0.8 * m
 

@@ -56,46 +56,32 @@ from ..regime import Regime, RegimeDetector
 from ..samples import Sample, SampleFlag, Stream
 from .baseline import Algorithm1
 from .ekf import GuardedEKF
+from .consider import OffsetConsider
 from .offsets import OffsetSelfCalibration
 from .process import RegimeRandomWalk
 from .ukf import BatchedUKF
 
-__all__ = ["NISMonitor", "OnlineEstimator", "post_fit_nis"]
+__all__ = ["NISMonitor", "OnlineEstimator", "reference_nis"]
 
 _SKIP = SampleFlag.NAN | SampleFlag.SATURATED | SampleFlag.MALFORMED
 
 
-def post_fit_nis(y: np.ndarray, H: np.ndarray, K: np.ndarray, Rw: np.ndarray) -> float:
-    r"""NIS of the post-fit residual against the covariance the reference noise ``Rw`` gives it.
+def reference_nis(y: np.ndarray, Rw: np.ndarray) -> float:
+    r"""The monitor's statistic: the innovation ``y`` (m,) against the reference noise ``Rw`` alone.
 
-    The residual the update leaves, ``r = (I - H K) y``, is what the state could not explain.
-    With ``z = h(x) + v``, ``v ~ N(0, Rw)`` and a prior error ``e^-``,
-
-    .. math::  r = A v - H (I - K H) e^-, \qquad A = I - H K,
-
-    and the statistic is ``r^T (A R_w A^T)^{-1} r``: chi-square with ``m`` degrees of freedom
-    from the sensors' part alone, plus what the prior's error leaves.  ``A R_w A^T`` (not
-    ``R_w``) because the updated state passes the noise on: a force that follows its F/T sample
-    carries the F/T noise, and the moment it predicts carries that noise times the lever arm.
-    The prior's term is left out: the filter's ``P^-`` carries the model error counted per
-    correlation time and would hide any mismatch; on a correctly modelled single contact the
-    statistic therefore runs above 1 per degree of freedom (about 2.7 on the exactly known
-    design of tests/test_filters.py, 7.4 with two contacts), which :class:`NISMonitor`'s
-    ``ratio`` allows for.
-
-    Parameters
-    ----------
-    y : (m,) innovation;  H : (m, n) measurement Jacobian (the UKF's ``Pxz^T P^-1``);
-    K : (n, m) gain;  Rw : (m, m) reference noise.
+    It equals the post-fit residual ``r = A y``, ``A = I - H K``, against the covariance the
+    reference noise gives it, ``A R_w A^T``: ``A`` is invertible (``A = R S^{-1}`` for the EKF,
+    and ``R`` plus a Schur complement times ``S^{-1}`` for the UKF), so
+    ``r^T (A R_w A^T)^{-1} r = y^T R_w^{-1} y``.  With the prior's error left out it is
+    chi-square with ``m`` degrees of freedom from the sensors' part; the filter's ``P^-``, which
+    carries the model error counted per correlation time, would hide any mismatch.  A state
+    that follows its F/T sample passes that noise on to the moment it predicts (times the lever
+    arm): the residual shortcut ``r^T R_w^{-1} r`` read that as a mismatch, this does not.  On a
+    correctly modelled single contact the statistic runs above 1 per degree of freedom (about
+    2.7 on the exactly known design of tests/test_filters.py, 7.4 with two contacts), which
+    :class:`NISMonitor`'s ``ratio`` allows for.
     """
-    A = -(H @ K)
-    A.flat[:: len(y) + 1] += 1.0
-    r = A @ y
-    C = A @ Rw @ A.T
-    try:
-        return float(r @ np.linalg.solve(C, r))
-    except np.linalg.LinAlgError:
-        return float(r @ np.linalg.pinv(C) @ r)
+    return float(y @ np.linalg.solve(Rw, y))
 
 
 class NISMonitor:
@@ -106,7 +92,7 @@ class NISMonitor:
     mismatch (e.g. two contacts seen by a single-contact model).  Over hundreds of updates that
     test alone rejects any model a few percent imperfect, so the windowed mean must also exceed
     ``ratio`` times the degrees of freedom (default 4: a correctly modelled single contact runs
-    at about 2.7 per degree of freedom, two contacts at 7.4; :func:`post_fit_nis`).
+    at about 2.7 per degree of freedom, two contacts at 7.4; :func:`reference_nis`).
     """
 
     def __init__(self, window: int = 200, alpha: float = 1e-3, ratio: float = 4.0):
@@ -233,7 +219,7 @@ class OnlineEstimator:
                  contact_sigma: float = 6.0, onset_updates: int = 8, offset_updates: int = 16,
                  nis_window: int = 400, symmetrize_cov: bool = True, pd_floor: float | None = 1e-12,
                  chain: ChainModel | None = None, s_c_std_floor: float = 0.4, nis_reference: str = "model",
-                 self_calibrate_offsets: bool = True):
+                 self_calibrate_offsets: bool = True, consider_offsets: bool = True):
         if nis_reference not in ("model", "sensor"):
             raise ValueError(f"nis_reference = {nis_reference!r}; use 'model' or 'sensor'")
         self.nis_reference = nis_reference
@@ -289,6 +275,12 @@ class OnlineEstimator:
         self._learn_from = -np.inf  # no calibration blocks before this time (after a contact) [s]
         self._applied_at, self._applied_blocks = -np.inf, 0
         self.calibration_interval_s = 0.5  # without contact, calibrated offsets are applied this often [s]
+        # the estimate's sensitivity to the offsets' error, for the reported covariance (consider.py)
+        self.consider = OffsetConsider(self.chain, dim) if consider_offsets else None
+        self._G: np.ndarray | None = None  # dz/do for all blocks [mm/mm, N/mm, N]
+        self._G_rows: dict[tuple, np.ndarray] = {}
+        self._G_on = False
+        self.consider_every = 50
 
     def summary(self) -> dict:
         """What the estimator did, JSON-serialisable: the counters and the cable offsets in use
@@ -397,6 +389,8 @@ class OnlineEstimator:
         regime = self.regime.current()
         x, P = self.process_model.predict(self.core.x, self.core.P, dt, regime, self.in_contact)
         self.core.x, self.core.P = x, P
+        if self.consider is not None and self.in_contact:
+            self.consider.predict(self.process_model.error_gain(dt, regime, True))
         updates.append("predict")
         streams = []
         z_parts = []
@@ -438,7 +432,10 @@ class OnlineEstimator:
             short = self.s_c_std_floor**2 - self.core.P[i, i]
             if short > 0:
                 self.core.P[i, i] += short
-        return Estimate(t=t, mean=self.core.x.copy(), cov=self.core.P.copy(), layout=self.layout,
+        cov = self.core.P.copy()
+        if self.consider is not None and self.in_contact:
+            cov += self.consider.covariance(self.model.offset_std)
+        return Estimate(t=t, mean=self.core.x.copy(), cov=cov, layout=self.layout,
                         in_contact=self.in_contact, regime=regime, updates=tuple(updates), nis=nis, nis_dof=dof,
                         tip_position=tip, status=status + ";nis-mismatch" if self.in_contact and self.nis_monitor.mismatch
                         else status)
@@ -454,6 +451,9 @@ class OnlineEstimator:
         self._force_info = {}
         self._warm = None
         self._sens = None
+        self._G = None
+        if self.consider is not None:
+            self.consider.rebuild(self.chain)
 
     def _apply_calibration(self, t: float) -> None:
         # the offsets and the moment bias together are what fits the contact-free moments
@@ -483,6 +483,8 @@ class OnlineEstimator:
         x = self.core.x.copy()
         x[lay.force] = b.force
         x[lay.s_c] = b.s_c
+        if self.consider is not None:  # tracked in contact only: each contact starts without a bias
+            self.consider.reset(slice(None))
         P = self.core.P.copy()
         idx = [0, 1, 2, lay.s_c]
         P[idx, :] = 0.0
@@ -496,6 +498,23 @@ class OnlineEstimator:
         self.in_contact = True
         return wc
 
+    def _consider_update(self, H, x_prior, T, streams, keep, nominal) -> None:
+        # dz/do for every block at the prior mean, refreshed every consider_every updates (slowly varying)
+        if self._G is None or self._G_on != self.in_contact or self.counters.updates % self.consider_every == 0:
+            every = ("displacement", "force", "moment") if self.model.use_torques else ("displacement", "force")
+            G = self.consider.measurement_jacobian(self.layout.clip(x_prior), T, every, self.in_contact,
+                                                   self.model.side, nominal)
+            if G is None:
+                return  # a perturbed solve failed: keep the last sensitivity
+            self._G, self._G_on = G, self.in_contact
+        key = tuple(streams)
+        rows = self._G_rows.get(key)
+        if rows is None:
+            nc = self.chain.n_cables
+            rows = self._G_rows[key] = np.concatenate([np.arange(nc) if s_ == "displacement" else nc + np.arange(3)
+                                                       if s_ == "force" else nc + 3 + np.arange(3) for s_ in streams])
+        self.consider.update(self.core.K, H, self._G[rows if keep.all() else rows[keep]])
+
     def _noises(self, streams, n_ft, n_enc, batch, T):
         """The update's noise ``R`` and the one the NIS monitor tests against (``nis_reference``)."""
         R, Rw = self.model.noise(streams, n_ft, n_enc, self._sens, batch.displacements[0], T, self.core.x[:3],
@@ -508,7 +527,7 @@ class OnlineEstimator:
         m = self.model
         on = self.in_contact
         nc = self.chain.n_cables
-        P_prior = self.core.P.copy()
+        x_prior, P_prior = self.core.x.copy(), self.core.P.copy()
         # dDelta/dT for R changes slowly: refresh it every `sensitivity_every` updates
         refresh = self._sens is None or self.counters.updates % self.sensitivity_every == 0
         if self.kind == "ukf":
@@ -545,8 +564,11 @@ class OnlineEstimator:
                 z, hx, H, R, Rw = z[k], hx[k], H[k], R[k[:, None], k], Rw[k[:, None], k]
             ok = self.core.update_linearised(z, R, hx, H)
         if ok:
-            H = self.core.Pxz.T @ np.linalg.inv(P_prior) if self.kind == "ukf" else H
-            self._nis_white = post_fit_nis(self.core.y, H, self.core.K, Rw)
+            self._nis_white = reference_nis(self.core.y, Rw)
+            if self.consider is not None and on:  # the offsets' consider term, in contact
+                if self.kind == "ukf":  # the statistical linearisation H = Pxz^T P^-1
+                    H = np.linalg.solve(P_prior, self.core.Pxz).T
+                self._consider_update(H, x_prior, T, streams, keep, batch[0])
         # next time, row i starts from this update's row i (sigma point i, or the i-th step)
         self._warm = batch
         tip = batch.tip[0]

@@ -53,6 +53,18 @@ class RegimeRandomWalk:
             raise InputError(f"sigma_force = {self.sigma_force!r} must be one positive intensity [N/sqrt(s)] or "
                              "one per force axis (3,), e.g. (0.5, 0.5, 0.1)")
         object.__setattr__(self, "_q_force", np.broadcast_to(sf**2, (3,)).copy())
+        object.__setattr__(self, "_last", (None, None))  # the last regime and its parts (hot path)
+
+    def _parts(self, regime: Regime):
+        """State indices of the pinned ``eta`` and their targets, and the stuck cables' mask (a
+        regime is an immutable object, reused while it does not change: one entry suffices)."""
+        last, parts = self._last
+        if regime is not last:
+            pin = regime.pinned_eta()
+            pinned = np.flatnonzero(np.isfinite(pin))
+            parts = (4 + pinned, pin[pinned], regime.code() == 0)  # 0: CableRegime.STUCK
+            object.__setattr__(self, "_last", (regime, parts))
+        return parts
 
     def Q(self, dt: float, regime: Regime) -> np.ndarray:
         """Process noise covariance over ``dt`` [s]."""
@@ -63,8 +75,23 @@ class RegimeRandomWalk:
         q = np.zeros(lay.dim)
         q[:3] = self._q_force * dt
         q[lay.s_c] = self.sigma_s_c**2 * dt
-        q[4:] = np.where(regime.code() == 0, self.sigma_eta_stuck**2 * dt, 0.0)  # 0: CableRegime.STUCK
+        q[4:] = np.where(self._parts(regime)[2], self.sigma_eta_stuck**2 * dt, 0.0)
         return q
+
+    def _pin_weight(self, dt: float) -> float:
+        return 1.0 - np.exp(-dt / self.pin_time_s)
+
+    def error_gain(self, dt: float, regime: Regime, in_contact: bool) -> np.ndarray:
+        """Diagonal (dim,) of :meth:`predict`'s Jacobian ``d x_pred / d x``: 1 for a random walk,
+        ``exp(-dt / pin_time_s)`` for a pinned ``eta``, 0 for the force and ``s_c`` without
+        contact (reset).  How a bias of the estimate carries over a prediction."""
+        g = np.ones(self.layout.dim)
+        i = self._parts(regime)[0]
+        if i.size and dt > 0:
+            g[i] = 1.0 - self._pin_weight(dt)
+        if not in_contact:
+            g[:4] = 0.0
+        return g
 
     def predict(self, x: np.ndarray, P: np.ndarray, dt: float, regime: Regime, in_contact: bool):
         """Mean and covariance after ``dt``: random walk, then pinning and the no-contact reset."""
@@ -72,12 +99,10 @@ class RegimeRandomWalk:
         x = x.copy()
         P = P.copy()
         P.flat[:: lay.dim + 1] += self._q_diag(dt, regime)
-        pin = regime.pinned_eta()
-        pinned = np.flatnonzero(np.isfinite(pin))
-        if pinned.size and dt > 0:
-            w = 1.0 - np.exp(-dt / self.pin_time_s)
-            i = 4 + pinned
-            x[i] = (1 - w) * x[i] + w * pin[pinned]
+        i, target, _ = self._parts(regime)
+        if i.size and dt > 0:
+            w = self._pin_weight(dt)
+            x[i] = (1 - w) * x[i] + w * target
             # shrink the variance and the correlations towards the pinned value
             keep = np.sqrt(1.0 - w)
             P[i, :] *= keep
