@@ -1,0 +1,86 @@
+"""The offsets' consider covariance (filters/consider.py): the sensitivity it tracks predicts how
+the estimate moves when the offsets are wrong, and the transition Jacobian it uses is predict's."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from bayes_proprio.filters.online import OnlineEstimator
+from bayes_proprio.filters.process import RegimeRandomWalk
+from bayes_proprio.regime import CableRegime, Regime
+
+from .synthetic import stream
+
+F_TRUE = np.array([-0.2, 0.0, 0.05])
+S_TRUE = 14.0
+
+
+def with_offsets(design, factor):
+    cables = tuple(dataclasses.replace(c, offset=c.offset * f) for c, f in zip(design.cables, factor))
+    return dataclasses.replace(design, cables=cables)
+
+
+@pytest.fixture(scope="module")
+def session(ncr):
+    return stream(ncr, duration=3.0, contacts=[(F_TRUE, S_TRUE, -1.0)], onset=1.2, seed=11)
+
+
+def run(design, samples, **kw):
+    est = OnlineEstimator(design, kind="ekf", side=-1.0, self_calibrate_offsets=False, **kw)
+    out = list(est.run(samples))
+    return est, out
+
+
+def test_sensitivity_predicts_the_estimate_under_wrong_offsets(ncr, session):
+    """The same samples through a design whose offset of cable j is off by delta: the estimate
+    moves by -S[:, j] delta (S = dx/d(true - model offset)), to first order."""
+    samples, _ = session
+    est0, out0 = run(ncr, samples)
+    S = est0.consider.S.copy()
+    assert out0[-1].in_contact and np.abs(S[3]).max() > 1.0  # s_c moves mm per mm of offset
+    loaded = est0._tension > 0.2
+    assert loaded.any() and not loaded.all()  # one cable pulls, its antagonist is slack
+    for j in range(ncr.n_cables):
+        factor = np.ones(ncr.n_cables)
+        factor[j] = 1.01
+        delta = ncr.cables[j].offset * 0.01
+        _, out1 = run(with_offsets(ncr, factor), samples)
+        moved = out1[-1].mean[:4] - out0[-1].mean[:4]
+        predicted = -S[:4, j] * delta
+        np.testing.assert_allclose(moved[:3], 0.0, atol=1e-4)  # N: the force channels do not see offsets
+        if loaded[j]:
+            assert abs(moved[3]) > 0.1  # mm: a 1 % offset error moves s_c measurably
+            assert moved[3] == pytest.approx(predicted[3], rel=0.2), (j, moved, predicted)
+        else:  # a slack cable's offset does not act
+            assert abs(moved[3]) < 0.01 and abs(predicted[3]) < 0.01
+
+
+def test_consider_term_widens_the_contact_covariance_only(ncr, session):
+    samples, _ = session
+    est_on, out_on = run(ncr, samples)
+    _, out_off = run(ncr, samples, consider_offsets=False)
+    e_on, e_off = out_on[-1], out_off[-1]
+    np.testing.assert_allclose(e_on.mean, e_off.mean)  # the filter itself is unchanged
+    extra = e_on.cov - e_off.cov
+    np.testing.assert_allclose(extra, est_on.consider.covariance(est_on.model.offset_std), atol=1e-15)
+    assert np.linalg.eigvalsh(extra).min() > -1e-12 and extra[3, 3] > 0
+    free = [(a, b) for a, b in zip(out_on, out_off) if not a.in_contact]
+    assert free and all(np.array_equal(a.cov, b.cov) for a, b in free)
+
+
+def test_error_gain_is_the_jacobian_of_predict(ncr):
+    lay = OnlineEstimator(ncr).layout
+    walk = RegimeRandomWalk(lay)
+    regime = Regime((CableRegime.PULLING_IN, CableRegime.STUCK))
+    x = lay.pack(np.array([-0.1, 0.0, 0.02]), 12.0, np.array([0.3, -0.2]))
+    P = np.eye(lay.dim) * 0.01
+    dt, h = 2e-3, 1e-6
+    for on in (True, False):
+        g = walk.error_gain(dt, regime, on)
+        x0, _ = walk.predict(x, P, dt, regime, on)
+        num = np.array([(walk.predict(x + h * e, P, dt, regime, on)[0] - x0)[i] / h
+                        for i, e in enumerate(np.eye(lay.dim))])
+        np.testing.assert_allclose(g, num, atol=1e-6)
+    assert g[4] == pytest.approx(np.exp(-dt / walk.pin_time_s)) and g[5] == 1.0
