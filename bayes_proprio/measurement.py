@@ -60,6 +60,9 @@ class NoiseModel:
         also the prior of their online calibration (:mod:`bayes_proprio.filters.offsets`)
     model_contact_position_std : float  uncertainty of the contact point in space from the
         model's shape error [mm]: the moment errs by ``|F|`` times it
+    model_stiffness_rel, model_cable_modulus_rel : float  relative uncertainty of the backbone's
+        stiffness and of the cables' modulus [-], for the design's consider covariance
+        (:mod:`bayes_proprio.filters.consider`)
     model_correlation_s : float  correlation time of the model's error [s].  A design error is
         systematic, not white: over this time it repeats itself, so the model-error variances of
         the displacement and moment blocks are multiplied by the number of updates in it
@@ -79,6 +82,8 @@ class NoiseModel:
     model_offset_rel: float = 0.01
     model_contact_position_std: float = 0.3
     model_correlation_s: float = 0.5
+    model_stiffness_rel: float = 0.02
+    model_cable_modulus_rel: float = 0.02
 
 
 class MeasurementModel:
@@ -118,6 +123,16 @@ class MeasurementModel:
                            else np.asarray(offset_std, float).reshape(chain.n_cables))
         self._default_sens = np.diag([c.unloaded_length / c.axial_stiffness for c in self.design.cables])
         self._G = np.vstack([self._default_sens, self._J_T])  # [dDelta/dT ; dW^in/dT], rows 0..n_cab refreshed per call
+
+    def offset_covariance(self) -> np.ndarray:
+        """Covariance (n_cab, n_cab) [mm^2] of the offsets' error: one common relative error of
+        all offsets (a cross-section a little larger or smaller), ``s s^T`` with ``s`` the
+        offsets' standard deviations signed as the offsets, as the moment's model error
+        ``(T . offset_std)^2`` in :meth:`noise` assumes."""
+        if getattr(self, "_offset_cov", None) is None:
+            s = self.offset_std * np.sign([c.offset for c in self.design.cables])
+            self._offset_cov = np.outer(s, s)
+        return self._offset_cov
 
     # ------------------------------------------------------------------ layout
     def streams(self, streams: Sequence[str] | None = None) -> tuple[str, ...]:

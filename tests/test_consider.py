@@ -1,5 +1,6 @@
-"""The offsets' consider covariance (filters/consider.py): the sensitivity it tracks predicts how
-the estimate moves when the offsets are wrong, and the transition Jacobian it uses is predict's."""
+"""The design's consider covariance (filters/consider.py): the sensitivity it tracks predicts how
+the estimate moves when an offset is wrong, the smoother's steady-state form agrees with it, and
+the transition Jacobian it uses is predict's."""
 from __future__ import annotations
 
 import dataclasses
@@ -7,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from bayes_proprio.filters.consider import DesignConsider, gls_sensitivity
 from bayes_proprio.filters.online import OnlineEstimator
 from bayes_proprio.filters.process import RegimeRandomWalk
 from bayes_proprio.regime import CableRegime, Regime
@@ -60,11 +62,11 @@ def test_sensitivity_predicts_the_estimate_under_wrong_offsets(ncr, session):
 def test_consider_term_widens_the_contact_covariance_only(ncr, session):
     samples, _ = session
     est_on, out_on = run(ncr, samples)
-    _, out_off = run(ncr, samples, consider_offsets=False)
+    _, out_off = run(ncr, samples, consider_design=False)
     e_on, e_off = out_on[-1], out_off[-1]
     np.testing.assert_allclose(e_on.mean, e_off.mean)  # the filter itself is unchanged
     extra = e_on.cov - e_off.cov
-    np.testing.assert_allclose(extra, est_on.consider.covariance(est_on.model.offset_std), atol=1e-15)
+    np.testing.assert_allclose(extra, est_on.consider.covariance(DesignConsider.parameter_covariance(est_on.model)), atol=1e-15)
     assert np.linalg.eigvalsh(extra).min() > -1e-12 and extra[3, 3] > 0
     free = [(a, b) for a, b in zip(out_on, out_off) if not a.in_contact]
     assert free and all(np.array_equal(a.cov, b.cov) for a, b in free)
@@ -84,3 +86,21 @@ def test_error_gain_is_the_jacobian_of_predict(ncr):
                         for i, e in enumerate(np.eye(lay.dim))])
         np.testing.assert_allclose(g, num, atol=1e-6)
     assert g[4] == pytest.approx(np.exp(-dt / walk.pin_time_s)) and g[5] == 1.0
+
+
+def test_steady_state_sensitivity_agrees_with_the_recursion(ncr, session):
+    """On a held contact the smoother's per-keyframe least squares gives the filter's S."""
+    samples, _ = session
+    est, out = run(ncr, samples)
+    x, T = out[-1].mean, np.maximum(est._tension, 0.0)
+    streams = ("displacement", "force", "moment")
+    _, H, batch = est.model.jacobian(x, T, streams, True, None)
+    R = est.model.noise(streams, 4, 1, est._sens, batch.displacements[0], T, x[:3], est._model_scale)
+    G = est.consider.measurement_jacobian(x, T, streams, True, -1.0, batch[0])
+    free = np.concatenate([np.arange(4), 4 + np.flatnonzero(out[-1].regime.code() == 0)])
+    S = gls_sensitivity(H, R, G, free)
+    loaded = int(np.argmax(T))
+    assert S[3, loaded] == pytest.approx(est.consider.S[3, loaded], rel=0.05)
+    # all parameters: within 2 % of the largest sensitivity (the stiffness and cable-modulus
+    # factors move s_c by under 1 mm per unit factor here, the loaded offset by 28 mm per mm)
+    np.testing.assert_allclose(S[3], est.consider.S[3], atol=0.02 * np.abs(S[3]).max())

@@ -165,8 +165,9 @@ def test_contact_onset_matches_the_online_estimator(smoother, session, ukf):
 
 # ---------------------------------------------------------------------------------------- marginals
 def test_fixed_lag_marginals_equal_a_batch_solve_of_the_same_graph(ncr, ncr_model, short):
-    """Lag beyond the session: iSAM2's marginals = gtsam.Marginals after Levenberg-Marquardt on the graph."""
-    sm = SessionSmoother(ncr, lag_s=5.0, chain=ncr_model)
+    """Lag beyond the session: iSAM2's marginals = gtsam.Marginals after Levenberg-Marquardt on the graph
+    (the design's consider term, added to the output, left out: it is not in the graph)."""
+    sm = SessionSmoother(ncr, lag_s=5.0, chain=ncr_model, consider_design=False)
     plan = sm.plan(short[0])
     res = sm.run(plan, "isam2")
     graph, values, _ = sm.build_graph(plan)
@@ -425,3 +426,18 @@ def test_the_smoother_calibrates_the_offsets_from_the_contact_free_keyframes(ncr
     late = res[True].t > 1.9
     err = {k: np.mean(np.abs(r.mean[late, 3] - S_TRUE)) for k, r in res.items()}
     assert err[True] < 0.5 * err[False], err
+
+
+def test_design_consider_widens_only_the_contact_marginals(ncr, ncr_model, short):
+    """The consider term is added to the contact keyframes' covariances, positive semi-definite,
+    and changes neither the estimate nor the contact-free keyframes."""
+    plan = SessionSmoother(ncr, chain=ncr_model).plan(short[0])
+    on_ = SessionSmoother(ncr, chain=ncr_model).run(plan)
+    off = SessionSmoother(ncr, chain=ncr_model, consider_design=False).run(plan)
+    np.testing.assert_allclose(on_.mean, off.mean)
+    extra = on_.cov - off.cov
+    assert np.all(extra[~on_.in_contact] == 0.0)
+    c = on_.in_contact
+    assert c.sum() > 20 and np.all(extra[c, 3, 3] >= 0) and np.median(extra[c, 3, 3]) > 0
+    assert np.linalg.eigvalsh(extra[c]).min() > -1e-9
+    assert on_.settings["consider_design"] and not off.settings["consider_design"]

@@ -134,6 +134,11 @@ class BCMLinearization:
         self.failures = 0
 
     @property
+    def last_good(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(x, h(x), H(x))`` of the last linearisation that solved (kept rows), or None."""
+        return self._good
+
+    @property
     def last_batch(self):
         """The chain solutions of the last successful Jacobian (``ChainBatch``, rows ``x`` and
         ``x + h_i e_i``), or None: e.g. the Jacobian of other functions of the shape (the tip)

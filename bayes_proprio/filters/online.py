@@ -56,7 +56,7 @@ from ..regime import Regime, RegimeDetector
 from ..samples import Sample, SampleFlag, Stream
 from .baseline import Algorithm1
 from .ekf import GuardedEKF
-from .consider import OffsetConsider
+from .consider import DesignConsider
 from .offsets import OffsetSelfCalibration
 from .process import RegimeRandomWalk
 from .ukf import BatchedUKF
@@ -212,6 +212,13 @@ class OnlineEstimator:
         the spread of s_c errors this estimator shows against a twin whose design is a few percent
         off, bench accuracy): how well the
         design can place a contact at all, which no amount of averaging improves.
+    self_calibrate_offsets : bool
+        Calibrate the cable offsets online from the contact-free torque channels (:mod:`.offsets`).
+    consider_design : bool
+        Add the design's consider covariance to the reported covariance in contact
+        (:mod:`.consider`: the offsets, stiffness and cable modulus are off by a constant, which
+        ``R``'s model error, counted once per correlation time, does not hold).  The filter's
+        own mean and covariance are unchanged.
     """
 
     def __init__(self, design: RobotDesign, kind: str = "ukf", use_torques: bool = True, side: float = -1.0,
@@ -219,7 +226,7 @@ class OnlineEstimator:
                  contact_sigma: float = 6.0, onset_updates: int = 8, offset_updates: int = 16,
                  nis_window: int = 400, symmetrize_cov: bool = True, pd_floor: float | None = 1e-12,
                  chain: ChainModel | None = None, s_c_std_floor: float = 0.4, nis_reference: str = "model",
-                 self_calibrate_offsets: bool = True, consider_offsets: bool = True):
+                 self_calibrate_offsets: bool = True, consider_design: bool = True):
         if nis_reference not in ("model", "sensor"):
             raise ValueError(f"nis_reference = {nis_reference!r}; use 'model' or 'sensor'")
         self.nis_reference = nis_reference
@@ -276,7 +283,8 @@ class OnlineEstimator:
         self._applied_at, self._applied_blocks = -np.inf, 0
         self.calibration_interval_s = 0.5  # without contact, calibrated offsets are applied this often [s]
         # the estimate's sensitivity to the offsets' error, for the reported covariance (consider.py)
-        self.consider = OffsetConsider(self.chain, dim) if consider_offsets else None
+        self.consider = DesignConsider(self.chain, dim) if consider_design else None
+        self._parameter_cov = DesignConsider.parameter_covariance(self.model)
         self._G: np.ndarray | None = None  # dz/do for all blocks [mm/mm, N/mm, N]
         self._G_rows: dict[tuple, np.ndarray] = {}
         self._G_on = False
@@ -434,7 +442,7 @@ class OnlineEstimator:
                 self.core.P[i, i] += short
         cov = self.core.P.copy()
         if self.consider is not None and self.in_contact:
-            cov += self.consider.covariance(self.model.offset_std)
+            cov += self.consider.covariance(self._parameter_cov)
         return Estimate(t=t, mean=self.core.x.copy(), cov=cov, layout=self.layout,
                         in_contact=self.in_contact, regime=regime, updates=tuple(updates), nis=nis, nis_dof=dof,
                         tip_position=tip, status=status + ";nis-mismatch" if self.in_contact and self.nis_monitor.mismatch
@@ -452,6 +460,7 @@ class OnlineEstimator:
         self._warm = None
         self._sens = None
         self._G = None
+        self._parameter_cov = DesignConsider.parameter_covariance(self.model)
         if self.consider is not None:
             self.consider.rebuild(self.chain)
 
@@ -565,7 +574,7 @@ class OnlineEstimator:
             ok = self.core.update_linearised(z, R, hx, H)
         if ok:
             self._nis_white = reference_nis(self.core.y, Rw)
-            if self.consider is not None and on:  # the offsets' consider term, in contact
+            if self.consider is not None and on:  # the design's consider term, in contact
                 if self.kind == "ukf":  # the statistical linearisation H = Pxz^T P^-1
                     H = np.linalg.solve(P_prior, self.core.Pxz).T
                 self._consider_update(H, x_prior, T, streams, keep, batch[0])

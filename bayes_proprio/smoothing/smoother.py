@@ -59,6 +59,7 @@ from ..design import RobotDesign, loads_design
 from ..errors import BayesProprioError, InputError
 from ..estimates import Estimate
 from ..filters.baseline import Algorithm1
+from ..filters.consider import DesignConsider, gls_sensitivity
 from ..filters.offsets import OffsetSelfCalibration
 from ..filters.process import RegimeRandomWalk
 from ..measurement import MeasurementModel, NoiseModel
@@ -259,6 +260,11 @@ class SessionSmoother:
     self_calibrate_offsets : bool
         Calibrate the cable offsets from the session's contact-free keyframes before smoothing
         (:meth:`keyframes`; default True, as the online filter; it needs ``use_torques``).
+    consider_design : bool
+        Add the design's consider covariance to the contact keyframes' marginals (default True,
+        as the online filter; :meth:`_design_consider`): the offsets, stiffness and cable
+        modulus are off by a constant, which the graph's model error, counted once per
+        correlation time, does not hold.
     """
 
     def __init__(self, design: RobotDesign, rate_hz: float = 100.0, lag_s: float = 0.5, method: str = "isam2",
@@ -269,7 +275,8 @@ class SessionSmoother:
                  relinearize_skip: int = 10, read_every: int = 10, final_updates: int = 3,
                  lm_max_iterations: int = 100,
                  shape_method: str = "linearization", model_scale: float | None = None, s_c_std_floor: float = 0.4,
-                 chain: ChainModel | None = None, self_calibrate_offsets: bool = True):
+                 chain: ChainModel | None = None, self_calibrate_offsets: bool = True,
+                 consider_design: bool = True):
         if method not in METHODS:
             raise InputError(f"method = {method!r}; use one of {METHODS}")
         if not (np.isfinite(rate_hz) and rate_hz > 0):
@@ -283,6 +290,7 @@ class SessionSmoother:
         self.model = MeasurementModel(self.chain, use_torques=use_torques, side=side, noise=noise)
         self.self_calibrate_offsets = bool(self_calibrate_offsets)
         self.offset_calibration: OffsetSelfCalibration | None = None
+        self.consider_design = bool(consider_design)
         self.layout = self.model.layout
         self.process = RegimeRandomWalk(self.layout, **(process or {}))
         self.priors = priors or PriorSettings()
@@ -329,7 +337,7 @@ class SessionSmoother:
                 "relinearize_threshold": self.relinearize_threshold.tolist(),
                 "relinearize_skip": self.relinearize_skip, "read_every": self.read_every, "shape_method": self.shape_method,
                 "model_scale": self.model_scale, "s_c_std_floor": self.s_c_std_floor,
-                "self_calibrate_offsets": self.self_calibrate_offsets,
+                "self_calibrate_offsets": self.self_calibrate_offsets, "consider_design": self.consider_design,
                 "design": self.design.name}
 
     # ------------------------------------------------------------------ stages
@@ -444,6 +452,8 @@ class SessionSmoother:
                            for it, lin in zip(items, lins)])
         T = plan.keyframes.tensions
         on = np.array([it.in_contact for it in items])
+        if self.consider_design:
+            cov = cov + self._design_consider(plan, mean, lins)
         cov = floor_s_c_std(cov, on, self.layout.s_c, self.s_c_std_floor)
         nT = np.maximum(plan.keyframes.n_tension, 1)
         SigT = (self.model.noise_model.tension_std**2 / nT)[:, None, None] * np.eye(self.layout.n_cables)
@@ -482,6 +492,39 @@ class SessionSmoother:
             regimes=regimes, streams=[it.streams for it in items], shape=shape, method=method,
             status=";".join(status) if status else "ok", converged=converged, diagnostics=diag,
             settings={**self.settings(), "method": method})
+
+    def _design_consider(self, plan: GraphPlan, mean: np.ndarray, lins: list) -> np.ndarray:
+        """The design's consider covariance (K, dim, dim) of the contact keyframes: the
+        sensitivity of the smoothed state to a constant parameter error by the steady-state least
+        squares of the keyframe's measurement (:func:`~bayes_proprio.filters.consider.gls_sensitivity`,
+        free states: force, ``s_c`` and the stuck cables' ``eta``) and the parameters' covariance
+        (:meth:`~bayes_proprio.filters.consider.DesignConsider.parameter_covariance`: the offsets'
+        prior or calibration posterior, the stiffness and cable modulus)."""
+        lay = self.layout
+        K, nc = len(plan.items), lay.n_cables
+        out = np.zeros((K, lay.dim, lay.dim))
+        idx = [k for k, it in enumerate(plan.items) if it.in_contact and it.streams and lins[k] is not None
+               and lins[k].last_good is not None]
+        if not idx:
+            return out
+        every = self.model.streams()
+        X = lay.clip(mean[idx])
+        T = np.maximum(plan.keyframes.tensions[idx], 0.0)
+        on = np.ones(len(idx), bool)
+        nominal = self.model.solve(X, T, on)
+        G = DesignConsider(self.chain, lay.dim).measurement_jacobian_batch(X, T, every, on, self.model.side, nominal)
+        start = dict(zip(every, np.cumsum([0] + [nc if s_ == "displacement" else 3 for s_ in every])))
+        C_p = DesignConsider.parameter_covariance(self.model)
+        for b, k in enumerate(idx):
+            it = plan.items[k]
+            if not (nominal.converged[b] and np.isfinite(G[b]).all()):
+                continue
+            rows = np.concatenate([start[s_] + np.arange(nc if s_ == "displacement" else 3) for s_ in it.streams])
+            rows = rows[np.asarray(it.rows)]
+            free = np.concatenate([np.arange(4), 4 + np.flatnonzero(it.regime.code() == 0)])  # 0: stuck
+            S = gls_sensitivity(lins[k].last_good[2], it.R, G[b][rows], free)
+            out[k] = S @ C_p @ S.T
+        return out
 
     # ------------------------------------------------------------------ back ends
     def _next_guess(self, plan: GraphPlan, k: int, x_prev: np.ndarray) -> np.ndarray:
