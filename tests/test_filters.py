@@ -168,9 +168,6 @@ def test_nis_monitor_bounds():
     assert not mon.mismatch
     for _ in range(50):
         mon.add(float(3 * rng.chisquare(8)), 8)
-    assert not mon.mismatch  # below the default ratio of 4
-    for _ in range(50):
-        mon.add(float(6 * rng.chisquare(8)), 8)
     assert mon.mismatch
     lo, hi = mon.bounds(8)
     assert lo < 8 < hi

@@ -18,25 +18,16 @@ measurement model (:mod:`bayes_proprio.measurement`); the bounds are enforced; t
 (:class:`NISMonitor`) flags when a single contact cannot explain the data.
 
 The model's own error (a design a few percent off) is systematic, so the update counts it once
-per correlation time (``NoiseModel.model_correlation_s``) instead of once per update; the NIS
-reported in every estimate, and tested by the monitor, is that of the post-fit residual against
-the noise with the model error counted once (``nis_reference="model"``) or the sensors alone
-(``"sensor"``).  The monitor tests contacts only (its window restarts at every onset and
-offset): in free motion a design a few percent off raised it on the twin's free bends (NIS per
-degree of freedom 1.3-3.9), which is the calibration's business, not a second contact.
-Measured on the twin (design 1-3% off): with ``"model"`` it stays quiet on
-single contacts but does not separate the two-contact scenario either; with ``"sensor"`` it
-separates two contacts from one on an exactly known design (tests/test_filters.py) but fires on
-single contacts against the twin.  From base sensing alone a second contact is hidden in the
-design error: the paper's equivalent single contact.
-
-Without contact the torque channels calibrate the cable offsets (:mod:`.offsets`); at every
-onset, and every 0.5 s without contact, the estimator switches to the calibrated design
-(``self_calibrate_offsets``).  Against the twin this removes most of the ``s_c`` error that a
-design a few percent off causes (``docs/filters.md``).
-
-Flagged samples (NaN, saturated, malformed) are counted in :attr:`OnlineEstimator.counters` and
-skipped: they never crash the stream.
+per correlation time (``NoiseModel.model_correlation_s``) instead of once per update, and the
+reported covariance adds the design's consider term (:mod:`.consider`).  The NIS reported in
+every estimate, and tested by the monitor, is the innovation against the sensors' noise
+(``nis_reference="sensor"``) or the sensors plus the model error counted once (``"model"``),
+plus the prior's spread of the directly measured force (:func:`reference_nis`).  The monitor
+tests contacts only (its window restarts at every onset and offset): in free motion a design a
+few percent off raised it, which is the calibration's business, not a second contact.  On an
+exactly known design a single contact runs at 0.45 per degree of freedom and two at 2.9
+(tests/test_filters.py); against the twin the two-contact scenario's windowed median is 3.4
+against 0.5-1.2 for the single contacts (``"sensor"``).
 """
 from __future__ import annotations
 
@@ -66,22 +57,23 @@ __all__ = ["NISMonitor", "OnlineEstimator", "reference_nis"]
 _SKIP = SampleFlag.NAN | SampleFlag.SATURATED | SampleFlag.MALFORMED
 
 
-def reference_nis(y: np.ndarray, Rw: np.ndarray) -> float:
-    r"""The monitor's statistic: the innovation ``y`` (m,) against the reference noise ``Rw`` alone.
+def reference_nis(y: np.ndarray, C: np.ndarray) -> float:
+    r"""The monitor's statistic: the innovation ``y`` (m,) against the covariance ``C`` (m, m).
 
-    It equals the post-fit residual ``r = A y``, ``A = I - H K``, against the covariance the
-    reference noise gives it, ``A R_w A^T``: ``A`` is invertible (``A = R S^{-1}`` for the EKF,
-    and ``R`` plus a Schur complement times ``S^{-1}`` for the UKF), so
-    ``r^T (A R_w A^T)^{-1} r = y^T R_w^{-1} y``.  With the prior's error left out it is
-    chi-square with ``m`` degrees of freedom from the sensors' part; the filter's ``P^-``, which
-    carries the model error counted per correlation time, would hide any mismatch.  A state
-    that follows its F/T sample passes that noise on to the moment it predicts (times the lever
-    arm): the residual shortcut ``r^T R_w^{-1} r`` read that as a mismatch, this does not.  On a
-    correctly modelled single contact the statistic runs above 1 per degree of freedom (about
-    2.7 on the exactly known design of tests/test_filters.py, 7.4 with two contacts), which
-    :class:`NISMonitor`'s ``ratio`` allows for.
+    The monitor passes ``C = R_w + H_F P^-_{FF} H_F^T``: the reference noise (the sensors', or
+    with the model error counted once) and the prior's spread of the force, which the F/T
+    measures directly and which a fast random walk lets follow its sample (so the innovation
+    carries the last sample's noise).  The prior's spread of ``s_c`` and ``eta`` is left out:
+    it carries the model error counted per correlation time and would hide any mismatch.  With
+    ``C = R_w`` alone this equals the post-fit residual ``r = (I - H K) y`` against the
+    covariance ``R_w`` gives it, ``(I - H K) R_w (I - H K)^T`` (``I - H K`` is invertible), and
+    is chi-square with ``m`` dof when the prior is right; the shortcut ``r^T R_w^{-1} r``
+    instead read the F/T noise the force passes on to the predicted moment (times the lever arm)
+    as a mismatch.  On a single contact of an exactly known design the statistic runs at 0.45
+    per degree of freedom, with two contacts at 2.9 (tests/test_filters.py; :class:`NISMonitor`
+    flags above 2).
     """
-    return float(y @ np.linalg.solve(Rw, y))
+    return float(y @ np.linalg.solve(C, y))
 
 
 class NISMonitor:
@@ -91,11 +83,11 @@ class NISMonitor:
     freedom if the model explains the data; above its ``1 - alpha`` quantile the monitor flags a
     mismatch (e.g. two contacts seen by a single-contact model).  Over hundreds of updates that
     test alone rejects any model a few percent imperfect, so the windowed mean must also exceed
-    ``ratio`` times the degrees of freedom (default 4: a correctly modelled single contact runs
-    at about 2.7 per degree of freedom, two contacts at 7.4; :func:`reference_nis`).
+    ``ratio`` times the degrees of freedom (default 2: a correctly modelled single contact runs
+    at about 0.45 per degree of freedom, two contacts at 2.9; :func:`reference_nis`).
     """
 
-    def __init__(self, window: int = 200, alpha: float = 1e-3, ratio: float = 4.0):
+    def __init__(self, window: int = 200, alpha: float = 1e-3, ratio: float = 2.0):
         self.window = int(window)
         self.alpha = float(alpha)
         self.ratio = float(ratio)
@@ -201,12 +193,14 @@ class OnlineEstimator:
         Debounce: consecutive updates above (below) the threshold to declare onset (offset).
     symmetrize_cov, pd_floor
         Safeguards (:mod:`.safeguards`).
-    nis_reference : {"model", "sensor"}
-        What the NIS monitor compares the post-fit residual with: the sensors plus the model's
-        error counted once (``"model"``, the default: a design a few percent off does not raise
-        it), or the sensors alone (``"sensor"``: for an accurately calibrated robot, where it
-        separates two contacts from one; against a design 1-3% off it fires on single contacts
-        too).
+    nis_reference : {"sensor", "model"}
+        The noise the NIS monitor tests the innovation against, with the prior's spread of the
+        force: the sensors alone (``"sensor"``, the default), or the sensors plus the model's
+        error counted once (``"model"``: quiet against any design error, and against a second
+        contact too).  Measured against the twin (design 1-3 % off, offsets calibrated):
+        ``"sensor"`` flags 65 % of the two-contact scenario's estimates and 0-28 % of the single
+        contacts' (at reversals and direction changes of the force); ``"model"`` flags 0 % and
+        0-6 %.
     s_c_std_floor : float
         Lower bound of the ``s_c`` standard deviation while in contact [mm] (0: none; default 0.4,
         the spread of s_c errors this estimator shows against a twin whose design is a few percent
@@ -225,10 +219,10 @@ class OnlineEstimator:
                  noise: NoiseModel | None = None, process: dict | None = None, bias: np.ndarray | None = None,
                  contact_sigma: float = 6.0, onset_updates: int = 8, offset_updates: int = 16,
                  nis_window: int = 400, symmetrize_cov: bool = True, pd_floor: float | None = 1e-12,
-                 chain: ChainModel | None = None, s_c_std_floor: float = 0.4, nis_reference: str = "model",
+                 chain: ChainModel | None = None, s_c_std_floor: float = 0.4, nis_reference: str = "sensor",
                  self_calibrate_offsets: bool = True, consider_design: bool = True):
         if nis_reference not in ("model", "sensor"):
-            raise ValueError(f"nis_reference = {nis_reference!r}; use 'model' or 'sensor'")
+            raise ValueError(f"nis_reference = {nis_reference!r}; use 'sensor' or 'model'")
         self.nis_reference = nis_reference
         if kind not in ("ukf", "ekf"):
             raise ValueError(f"kind = {kind!r}; use 'ukf' or 'ekf'")
@@ -573,10 +567,15 @@ class OnlineEstimator:
                 z, hx, H, R, Rw = z[k], hx[k], H[k], R[k[:, None], k], Rw[k[:, None], k]
             ok = self.core.update_linearised(z, R, hx, H)
         if ok:
-            self._nis_white = reference_nis(self.core.y, Rw)
-            if self.consider is not None and on:  # the design's consider term, in contact
+            if on:
                 if self.kind == "ukf":  # the statistical linearisation H = Pxz^T P^-1
                     H = np.linalg.solve(P_prior, self.core.Pxz).T
+                # the prior's spread of the directly measured force counts (a force that follows
+                # its F/T sample carries the last sample's noise); without contact it is zero
+                Hf = H[:, :3]
+                Rw = Rw + Hf @ P_prior[:3, :3] @ Hf.T
+            self._nis_white = reference_nis(self.core.y, Rw)
+            if self.consider is not None and on:  # the design's consider term, in contact
                 self._consider_update(H, x_prior, T, streams, keep, batch[0])
         # next time, row i starts from this update's row i (sigma point i, or the i-th step)
         self._warm = batch
