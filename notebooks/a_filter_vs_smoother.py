@@ -121,9 +121,10 @@ if SMOOTHER:
 # The smoother's force error is lower than the filter's on all three experiments (it averages
 # over a window on both sides, and its keyframes are block means), and so is its location
 # error on the two body contacts; at the tip both sit on the bound `s_c = L` within a few
-# thousandths of a millimetre.  Its 95% bounds are narrower as well.  Both are conservative on
-# these runs: coverage near 99% rather than 95%, NEES per dof mostly below 1 (the noise model
-# allows for a design error larger than the twin's few percent).
+# thousandths of a millimetre.  Its 95% bounds are narrower as well.  Both cover the truth
+# 97-98 % of the time (inside the 92-98 % band); the NEES per dof is mostly below 1 because
+# ``s_c`` stays conservative (the noise model allows for a design error larger than the twin's
+# few percent).
 
 # %%
 RESULTS = {"notebook": "a_filter_vs_smoother", "skipped": SKIP_REASON}

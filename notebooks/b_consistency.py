@@ -128,14 +128,15 @@ plt.show()
 # %% [markdown]
 # ## What we find
 #
-# The UKF is *conservative* on ``[F, s_c]``: its coverage is near 99 % rather than 95 %, and the
-# NEES per dof is 0.6-0.9 - inside the (wide, with 4 runs) Monte Carlo bounds most of the time,
-# on their low side, never above - because its noise model allows for a design error
-# (stiffness, offsets, modulus, contact position) larger than most draws here.  The post-fit NIS
-# per dof, on the other hand, is above 1 and far outside the bounds of independent updates: the
-# twin's design error is systematic and shows in the residual, run by run (it depends on the
-# draw), and the NIS monitor (notebook e) flags `nis-mismatch` in a large share of these
-# single-contact estimates.
+# The UKF's 95 % intervals on ``[F, s_c]`` cover the truth 97-98 % of the time, inside the
+# 92-98 % band: the lateral force follows its F/T sample (its interval is the sensor's), while
+# ``F_z`` and above all ``s_c`` stay conservative - the NEES per dof is 0.6-0.65, its ``s_c``
+# part 0.01-0.26, inside the (wide, with 4 runs) Monte Carlo bounds most of the time, on their
+# low side, never above - because the noise model and the design's consider term allow for a
+# design error (stiffness, offsets, modulus, contact position) larger than most draws here.
+# The NIS per dof is near 1 on three runs and 2.4 on the fourth: the twin's design error is
+# systematic and shows in the innovation, run by run (it depends on the draw), and the NIS
+# monitor (notebook e) flags `nis-mismatch` in 0-32 % of these single-contact estimates.
 
 # %%
 RESULTS = {"notebook": "b_consistency", "n_runs": N_RUNS, "duration_s": DURATION, "scenario": "active_contact",

@@ -17,9 +17,11 @@
 # The estimator's model has one contact.  Two simultaneous contacts produce a base wrench that
 # one contact can only approximate (the paper's *equivalent single point*, Sec. III.G.3), so the
 # residual the model cannot explain grows.  The online estimator's NIS monitor
-# (`bayes_proprio.filters.online.NISMonitor`) sums the post-fit NIS of the last 400 updates,
-# taken against the white noise only, and flags `nis-mismatch` in `Estimate.status` when the sum
-# exceeds its chi-square 0.999 quantile.
+# (`bayes_proprio.filters.online.NISMonitor`) sums the NIS of the last 400 updates - the
+# innovation against the sensors' noise and the prior's spread of the force
+# (`bayes_proprio.filters.online.reference_nis`) - and flags `nis-mismatch` in
+# `Estimate.status` when the sum exceeds its chi-square 0.999 quantile and twice its degrees of
+# freedom.
 #
 # `two_contacts`: 20 g at s_c = 16 mm from 1 s, plus 10 g at 8 mm from 3 s (shortened to 4.5 s),
 # against the same run with the second weight removed (a single contact).  Each on two twins:
@@ -112,17 +114,15 @@ plt.show()
 # %% [markdown]
 # ## What we find
 #
-# The post-fit NIS sees the second contact: in the two-contact phase it is 2.5-3 times its
-# single-contact level, on both twins.  The binary `nis-mismatch` flag does not tell the cases
-# apart, though: its threshold (the chi-square 0.999 quantile of the white-noise NIS summed
-# over 400 updates) is already exceeded by a single contact, whose post-fit NIS per dof is 2-3
-# rather than at most 1 (the residual of the model and the sensors' quantisation is not white
-# noise), so a large share of the single-contact estimates is flagged as well - even on the
-# exact twin.  As a multiple-contact detector the flag has a high false-alarm rate here; a
-# threshold relative to the single-contact level would separate the two cases on these runs
-# (the filter is not retuned here).  The resultant force stays accurate either way; the
-# location is that of an equivalent single contact between the two (the force-weighted mean
-# of 16 mm and 8 mm is 13.3 mm).
+# The monitor sees the second contact and the flag separates the cases on both twins: in the
+# two-contact phase the NIS per dof is 3.0-3.4, against 1.1-1.5 for the same phase with one
+# contact; every estimate of the two-contact phase is flagged and none of the single
+# contact's.  (Before the statistic counted the prior's spread of the force, a single contact
+# ran at 4.5-4.9 per dof here and 72-93 % of its estimates were flagged: the force, whose
+# random walk lets it follow its F/T sample, passes the last sample's noise on to the
+# innovation.)  The resultant force stays accurate either way; the location is that of an
+# equivalent single contact between the two (the force-weighted mean of 16 mm and 8 mm is
+# 13.3 mm).
 
 # %%
 RESULTS = {"notebook": "e_multiple_contacts", "windows": {k: list(v) for k, v in WINDOWS.items()},
