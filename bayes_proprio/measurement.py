@@ -123,13 +123,14 @@ class MeasurementModel:
                            else np.asarray(offset_std, float).reshape(chain.n_cables))
         self._default_sens = np.diag([c.unloaded_length / c.axial_stiffness for c in self.design.cables])
         self._G = np.vstack([self._default_sens, self._J_T])  # [dDelta/dT ; dW^in/dT], rows 0..n_cab refreshed per call
+        self._offset_cov: np.ndarray | None = None
 
     def offset_covariance(self) -> np.ndarray:
         """Covariance (n_cab, n_cab) [mm^2] of the offsets' error: one common relative error of
         all offsets (a cross-section a little larger or smaller), ``s s^T`` with ``s`` the
         offsets' standard deviations signed as the offsets, as the moment's model error
         ``(T . offset_std)^2`` in :meth:`noise` assumes."""
-        if getattr(self, "_offset_cov", None) is None:
+        if self._offset_cov is None:
             s = self.offset_std * np.sign([c.offset for c in self.design.cables])
             self._offset_cov = np.outer(s, s)
         return self._offset_cov
@@ -218,7 +219,7 @@ class MeasurementModel:
     def noise(self, streams: Sequence[str] | None = None, n_ft: int = 1, n_encoder: int = 1,
               displacement_per_tension: np.ndarray | None = None, displacement: np.ndarray | None = None,
               tensions: np.ndarray | None = None, force: np.ndarray | None = None,
-              model_scale: float = 1.0, also_white: bool = False):
+              model_scale: float = 1.0, also_white: bool = False, also_sensor: bool = False):
         """Measurement noise covariance ``R`` (m, m) of the given blocks.
 
         ``R = R_sensors + R_model + G Sigma_T G^T``: the sensors' own noise (F/T averaged over
@@ -242,6 +243,10 @@ class MeasurementModel:
         also_white : bool
             Also return the same covariance with the model error counted once
             (``model_scale = 1``), as a second array.
+        also_sensor : bool
+            Also return the covariance without the state-dependent model errors and with the
+            constant ones counted once (what ``noise(streams, n_ft, n_encoder,
+            displacement_per_tension)`` gives), as a second array (the NIS monitor's reference).
         """
         nm = self.noise_model
         nc = self.chain.n_cables
@@ -271,6 +276,8 @@ class MeasurementModel:
         M = model.copy()
         M.flat[:: len(sel) + 1] += extra
         R = white + float(model_scale) * M
+        if also_sensor:
+            return R, white + model
         return (R, white + M) if also_white else R
 
     def _noise_blocks(self, streams: tuple[str, ...], n_ft: int, n_encoder: int):

@@ -73,3 +73,18 @@ def test_bad_blocks_and_shapes(mm, ncr_model):
         MeasurementModel(ncr_model, use_torques=False).dim(("moment",))
     with pytest.raises(ShapeError, match="columns"):
         mm.predict(np.zeros(4), T0)
+
+
+def test_noise_returns_the_monitors_references_with_the_update_noise(mm):
+    """also_white / also_sensor give in one call what separate calls give (the hot path)."""
+    st = ("displacement", "force", "moment")
+    sens = np.diag([0.01, 0.02])
+    args = (np.array([1.0, -0.5]), np.array([2.0, 0.1]), np.array([0.1, 0.0, 0.0]), 800.0)
+    R = mm.noise(st, 4, 1, sens, *args)
+    R1, Rs = mm.noise(st, 4, 1, sens, *args, also_sensor=True)
+    R2, Rm = mm.noise(st, 4, 1, sens, *args, also_white=True)
+    np.testing.assert_array_equal(R1, R)
+    np.testing.assert_array_equal(R2, R)
+    np.testing.assert_allclose(Rs, mm.noise(st, 4, 1, sens), rtol=1e-15)
+    np.testing.assert_allclose(Rm, mm.noise(st, 4, 1, sens, *args[:3], 1.0), rtol=1e-15)
+    assert np.all(np.diag(R) >= np.diag(Rm)) and np.all(np.diag(Rm) >= np.diag(Rs))

@@ -39,13 +39,14 @@ from typing import Sequence
 
 import numpy as np
 
+from ..errors import InputError
 from ..mechanics.chain import ChainBatch, ChainModel, ChainSolution
 
 __all__ = ["DesignConsider", "gls_sensitivity"]
 
 
 def gls_sensitivity(H: np.ndarray, R: np.ndarray, G: np.ndarray, free: np.ndarray) -> np.ndarray:
-    r"""Steady-state sensitivity (dim, n_cab) of an estimate to the offsets from one measurement.
+    r"""Steady-state sensitivity (dim, n_p) of an estimate to the design's parameters from one measurement.
 
     Where the same measurement repeats (a held contact), the estimate that the updates or a
     smoother converge to solves the generalised least squares of the free states, so
@@ -58,7 +59,7 @@ def gls_sensitivity(H: np.ndarray, R: np.ndarray, G: np.ndarray, free: np.ndarra
 
     Parameters
     ----------
-    H : (m, dim) measurement Jacobian;  R : (m, m) its noise;  G : (m, n_cab) ``dz/do``;
+    H : (m, dim) measurement Jacobian;  R : (m, m) its noise;  G : (m, n_p) ``dz/dp``;
     free : (k,) indices of the states the data determine.
     """
     Hf = H[:, free]
@@ -93,7 +94,7 @@ class DesignConsider:
     def __init__(self, chain: ChainModel, dim: int, step_mm: float = 1e-3, step_rel: float = 1e-4):
         for name, v in (("step_mm", step_mm), ("step_rel", step_rel)):
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r} must be a positive step")
+                raise InputError(f"{name} = {v!r} must be a positive finite-difference step")
         self.steps = np.concatenate([np.full(chain.n_cables, float(step_mm)), [float(step_rel)] * 2])
         self.S = np.zeros((dim, chain.n_cables + 2))
         self.rebuild(chain)

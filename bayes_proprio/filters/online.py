@@ -28,6 +28,14 @@ few percent off raised it, which is the calibration's business, not a second con
 exactly known design a single contact runs at 0.45 per degree of freedom and two at 2.9
 (tests/test_filters.py); against the twin the two-contact scenario's windowed median is 3.4
 against 0.5-1.2 for the single contacts (``"sensor"``).
+
+Without contact the torque channels calibrate the cable offsets (:mod:`.offsets`); at every
+onset, and every 0.5 s without contact, the estimator switches to the calibrated design
+(``self_calibrate_offsets``).  Against the twin this removes most of the ``s_c`` error that a
+design a few percent off causes (``docs/filters.md``).
+
+Flagged samples (NaN, saturated, malformed) are counted in :attr:`OnlineEstimator.counters` and
+skipped: they never crash the stream.
 """
 from __future__ import annotations
 
@@ -46,8 +54,8 @@ from ..mechanics.chain import ChainModel
 from ..regime import Regime, RegimeDetector
 from ..samples import Sample, SampleFlag, Stream
 from .baseline import Algorithm1
-from .ekf import GuardedEKF
 from .consider import DesignConsider
+from .ekf import GuardedEKF
 from .offsets import OffsetSelfCalibration
 from .process import RegimeRandomWalk
 from .ukf import BatchedUKF
@@ -276,10 +284,10 @@ class OnlineEstimator:
         self._learn_from = -np.inf  # no calibration blocks before this time (after a contact) [s]
         self._applied_at, self._applied_blocks = -np.inf, 0
         self.calibration_interval_s = 0.5  # without contact, calibrated offsets are applied this often [s]
-        # the estimate's sensitivity to the offsets' error, for the reported covariance (consider.py)
+        # the estimate's sensitivity to the design's error, for the reported covariance (consider.py)
         self.consider = DesignConsider(self.chain, dim) if consider_design else None
         self._parameter_cov = DesignConsider.parameter_covariance(self.model)
-        self._G: np.ndarray | None = None  # dz/do for all blocks [mm/mm, N/mm, N]
+        self._G: np.ndarray | None = None  # dz/dp for all blocks (DesignConsider.measurement_jacobian)
         self._G_rows: dict[tuple, np.ndarray] = {}
         self._G_on = False
         self.consider_every = 50
@@ -502,7 +510,7 @@ class OnlineEstimator:
         return wc
 
     def _consider_update(self, H, x_prior, T, streams, keep, nominal) -> None:
-        # dz/do for every block at the prior mean, refreshed every consider_every updates (slowly varying)
+        # dz/dp for every block at the prior mean, refreshed every consider_every updates (slowly varying)
         if self._G is None or self._G_on != self.in_contact or self.counters.updates % self.consider_every == 0:
             every = ("displacement", "force", "moment") if self.model.use_torques else ("displacement", "force")
             G = self.consider.measurement_jacobian(self.layout.clip(x_prior), T, every, self.in_contact,
@@ -520,11 +528,9 @@ class OnlineEstimator:
 
     def _noises(self, streams, n_ft, n_enc, batch, T):
         """The update's noise ``R`` and the one the NIS monitor tests against (``nis_reference``)."""
-        R, Rw = self.model.noise(streams, n_ft, n_enc, self._sens, batch.displacements[0], T, self.core.x[:3],
-                                 self._model_scale, also_white=True)
-        if self.nis_reference == "sensor":
-            Rw = self.model.noise(streams, n_ft, n_enc, self._sens)
-        return R, Rw
+        sensor = self.nis_reference == "sensor"
+        return self.model.noise(streams, n_ft, n_enc, self._sens, batch.displacements[0], T, self.core.x[:3],
+                                self._model_scale, also_white=not sensor, also_sensor=sensor)
 
     def _measurement_update(self, z, T, streams, n_ft, n_enc, keep) -> tuple[bool, np.ndarray]:
         m = self.model

@@ -452,8 +452,10 @@ class SessionSmoother:
                            for it, lin in zip(items, lins)])
         T = plan.keyframes.tensions
         on = np.array([it.in_contact for it in items])
+        consider_failures = 0
         if self.consider_design:
-            cov = cov + self._design_consider(plan, mean, lins)
+            extra, consider_failures = self._design_consider(plan, mean, lins)
+            cov = cov + extra
         cov = floor_s_c_std(cov, on, self.layout.s_c, self.s_c_std_floor)
         nT = np.maximum(plan.keyframes.n_tension, 1)
         SigT = (self.model.noise_model.tension_std**2 / nT)[:, None, None] * np.eye(self.layout.n_cables)
@@ -474,7 +476,9 @@ class SessionSmoother:
             status.append(f"onsets-rejected={plan.refused_onsets}")
         if shape.failed.any():
             status.append(f"shape-solve-failures={int(shape.failed.sum())}")
-        diag.update({"keyframes": len(items), "chain_solves": solves,
+        if consider_failures:
+            status.append(f"consider-solve-failures={consider_failures}")
+        diag.update({"keyframes": len(items), "chain_solves": solves, "consider_failures": consider_failures,
                      "cache_hits": sum(lin.hits for lin in lins if lin is not None), "chain_failures": failures,
                      "baseline_evaluations": plan.baseline_evaluations, "refused_onsets": plan.refused_onsets,
                      "init_solve_failures": plan.init_solve_failures, "counters": plan.keyframes.counters,
@@ -493,38 +497,48 @@ class SessionSmoother:
             status=";".join(status) if status else "ok", converged=converged, diagnostics=diag,
             settings={**self.settings(), "method": method})
 
-    def _design_consider(self, plan: GraphPlan, mean: np.ndarray, lins: list) -> np.ndarray:
+    def _design_consider(self, plan: GraphPlan, mean: np.ndarray, lins: list) -> tuple[np.ndarray, int]:
         """The design's consider covariance (K, dim, dim) of the contact keyframes: the
         sensitivity of the smoothed state to a constant parameter error by the steady-state least
         squares of the keyframe's measurement (:func:`~bayes_proprio.filters.consider.gls_sensitivity`,
         free states: force, ``s_c`` and the stuck cables' ``eta``) and the parameters' covariance
         (:meth:`~bayes_proprio.filters.consider.DesignConsider.parameter_covariance`: the offsets'
-        prior or calibration posterior, the stiffness and cable modulus)."""
+        prior or calibration posterior, the stiffness and cable modulus).  Also returns how many
+        contact keyframes got none because a chain solve did not converge (diagnostics
+        ``consider_failures``)."""
         lay = self.layout
         K, nc = len(plan.items), lay.n_cables
         out = np.zeros((K, lay.dim, lay.dim))
         idx = [k for k, it in enumerate(plan.items) if it.in_contact and it.streams and lins[k] is not None
                and lins[k].last_good is not None]
         if not idx:
-            return out
+            return out, 0
         every = self.model.streams()
         X = lay.clip(mean[idx])
         T = np.maximum(plan.keyframes.tensions[idx], 0.0)
         on = np.ones(len(idx), bool)
         nominal = self.model.solve(X, T, on)
-        G = DesignConsider(self.chain, lay.dim).measurement_jacobian_batch(X, T, every, on, self.model.side, nominal)
+        consider = DesignConsider(self.chain, lay.dim)
+        G = consider.measurement_jacobian_batch(X, T, every, on, self.model.side, nominal)
         start = dict(zip(every, np.cumsum([0] + [nc if s_ == "displacement" else 3 for s_ in every])))
         C_p = DesignConsider.parameter_covariance(self.model)
+        failures = 0
         for b, k in enumerate(idx):
             it = plan.items[k]
-            if not (nominal.converged[b] and np.isfinite(G[b]).all()):
+            Gb = G[b] if nominal.converged[b] and np.isfinite(G[b]).all() else None
+            if Gb is None:  # a cold solve at the tip may stop in a line search: again, warm
+                one = self.model.solve(X[b:b + 1], T[b:b + 1], on[:1], lins[k].warm)
+                Gb = consider.measurement_jacobian(X[b], T[b], every, True, self.model.side, one[0]) \
+                    if one.converged[0] else None
+            if Gb is None:
+                failures += 1
                 continue
             rows = np.concatenate([start[s_] + np.arange(nc if s_ == "displacement" else 3) for s_ in it.streams])
             rows = rows[np.asarray(it.rows)]
             free = np.concatenate([np.arange(4), 4 + np.flatnonzero(it.regime.code() == 0)])  # 0: stuck
-            S = gls_sensitivity(lins[k].last_good[2], it.R, G[b][rows], free)
+            S = gls_sensitivity(lins[k].last_good[2], it.R, Gb[rows], free)
             out[k] = S @ C_p @ S.T
-        return out
+        return out, failures
 
     # ------------------------------------------------------------------ back ends
     def _next_guess(self, plan: GraphPlan, k: int, x_prev: np.ndarray) -> np.ndarray:
