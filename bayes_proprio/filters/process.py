@@ -2,8 +2,9 @@
 
 .. math::  x_{k+1} = x_k + w_k, \\qquad w_k \\sim \\mathcal N(0, Q(\\Delta t, \\text{regime}))
 
-* contact force: ``sigma_force`` [N/sqrt(s)], one per axis of the sensor frame (or one for
-  all); contact location: ``sigma_s_c`` [mm/sqrt(s)];
+* contact force: ``sigma_force`` [N/sqrt(s)], one per axis of the state's force frame (the
+  robot base frame: ``x, y`` lateral, ``z`` along the backbone at the base, the cables' pull),
+  or one for all; contact location: ``sigma_s_c`` [mm/sqrt(s)];
 * friction state ``eta`` of a cable: free (``sigma_eta_stuck`` [1/sqrt(s)]) while the cable
   sticks, because a changing load redistributes static friction; *pinned* while it slides: the
   prediction pulls ``eta`` to the sign of the motion (+1 pulling in, -1 paying out) with a
