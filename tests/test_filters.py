@@ -59,8 +59,11 @@ def test_force_intervals_are_calibrated_on_a_static_force(ncr, session):
 def test_process_noise_per_force_axis_is_validated(ncr):
     from bayes_proprio.errors import InputError
     from bayes_proprio.filters.process import RegimeRandomWalk
+    from bayes_proprio.regime import CableRegime, Regime
     lay = OnlineEstimator(ncr).layout
-    np.testing.assert_allclose(RegimeRandomWalk(lay, sigma_force=0.2)._q_force, 0.04)
+    regime = Regime((CableRegime.STUCK,) * ncr.n_cables)
+    np.testing.assert_allclose(np.diag(RegimeRandomWalk(lay, sigma_force=0.2).Q(2.0, regime))[:3], 0.08)
+    np.testing.assert_allclose(np.diag(RegimeRandomWalk(lay).Q(2.0, regime))[:3], [0.5, 0.5, 0.02])
     for bad in ((0.1, 0.2), (0.1, -0.1, 0.1), float("nan"), 0.0):
         with pytest.raises(InputError, match="sigma_force"):
             RegimeRandomWalk(lay, sigma_force=bad)
