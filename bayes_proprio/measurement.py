@@ -271,7 +271,8 @@ class MeasurementModel:
             if tensions is not None:
                 var += float(np.maximum(tensions, 0) @ self.offset_std) ** 2
             if force is not None:
-                var += (nm.model_contact_position_std * float(np.linalg.norm(force))) ** 2
+                f = np.asarray(force, float)
+                var += nm.model_contact_position_std**2 * float(f @ f)  # |F|^2 (np.linalg.norm: 20 us)
             extra[j_moment:j_moment + 3] = var
         M = model.copy()
         M.flat[:: len(sel) + 1] += extra

@@ -130,7 +130,8 @@ class NISMonitor:
     def mismatch(self) -> bool:
         if len(self._nis) < self.window:
             return False
-        return self._sum > self.quantile(self._dof) and self._sum > self.ratio * self._dof
+        # the ratio test first: it is cheap and usually decides
+        return self._sum > self.ratio * self._dof and self._sum > self.quantile(self._dof)
 
     def quantile(self, dof: int) -> float:
         """``1 - alpha`` quantile of chi-square with ``dof`` degrees of freedom (exact up to 200
