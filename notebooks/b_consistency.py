@@ -134,9 +134,10 @@ plt.show()
 # part 0.01-0.26, inside the (wide, with 4 runs) Monte Carlo bounds most of the time, on their
 # low side, never above - because the noise model and the design's consider term allow for a
 # design error (stiffness, offsets, modulus, contact position) larger than most draws here.
-# The NIS per dof is near 1 on three runs and 2.4 on the fourth: the twin's design error is
-# systematic and shows in the innovation, run by run (it depends on the draw), and the NIS
-# monitor (notebook e) flags `nis-mismatch` in 0-32 % of these single-contact estimates.
+# The NIS per dof is 0.59-0.95 per run, below 1 (its reference allows for the design's error)
+# but far outside the bounds of independent updates: the twin's design error is systematic and
+# shows in the innovation, run by run (it depends on the draw).  The NIS monitor (notebook e)
+# flags none of these single-contact estimates.
 
 # %%
 RESULTS = {"notebook": "b_consistency", "n_runs": N_RUNS, "duration_s": DURATION, "scenario": "active_contact",

@@ -18,8 +18,8 @@
 # one contact can only approximate (the paper's *equivalent single point*, Sec. III.G.3), so the
 # residual the model cannot explain grows.  The online estimator's NIS monitor
 # (`bayes_proprio.filters.online.NISMonitor`) sums the NIS of the last 400 updates - the
-# innovation against the sensors' noise and the prior's spread of the force
-# (`bayes_proprio.filters.online.reference_nis`) - and flags `nis-mismatch` in
+# innovation against the sensors' noise, the prior's spread of the force and the design's
+# constant error (`bayes_proprio.filters.online.reference_nis`) - and flags `nis-mismatch` in
 # `Estimate.status` when the sum exceeds its chi-square 0.999 quantile and twice its degrees of
 # freedom.
 #
@@ -115,7 +115,7 @@ plt.show()
 # ## What we find
 #
 # The monitor sees the second contact and the flag separates the cases on both twins: in the
-# two-contact phase the NIS per dof is 3.0-3.4, against 1.1-1.5 for the same phase with one
+# two-contact phase the NIS per dof is 3.0-3.3, against 1.2-1.5 for the same phase with one
 # contact; every estimate of the two-contact phase is flagged and none of the single
 # contact's.  (Before the statistic counted the prior's spread of the force, a single contact
 # ran at 4.5-4.9 per dof here and 72-93 % of its estimates were flagged: the force, whose

@@ -29,8 +29,8 @@ def session(ncr):
     return stream(ncr, duration=3.0, contacts=[(F_TRUE, S_TRUE, -1.0)], onset=1.2, seed=11)
 
 
-def run(design, samples, **kw):
-    est = OnlineEstimator(design, kind="ekf", side=-1.0, self_calibrate_offsets=False, **kw)
+def run(design, samples, kind="ekf", **kw):
+    est = OnlineEstimator(design, kind=kind, side=-1.0, self_calibrate_offsets=False, **kw)
     out = list(est.run(samples))
     return est, out
 
@@ -104,3 +104,16 @@ def test_steady_state_sensitivity_agrees_with_the_recursion(ncr, session):
     # all parameters: within 2 % of the largest sensitivity (the stiffness and cable-modulus
     # factors move s_c by under 1 mm per unit factor here, the loaded offset by 28 mm per mm)
     np.testing.assert_allclose(S[3], est.consider.S[3], atol=0.02 * np.abs(S[3]).max())
+
+
+def test_the_monitor_allows_for_the_design_error(ncr):
+    """Against a design 2 % off, the innovation's part from the design's constant error
+    ((G - H S) C_p (.)^T) is in the monitor's reference: the NIS per dof is lower with it."""
+    truth = ncr.scaled(offset=1.02, stiffness=1.02)
+    samples, _ = stream(truth, duration=3.0, contacts=[(np.array([-0.3, 0.0, 0.05]), 13.0, -1.0)], onset=1.0,
+                        seed=4)
+    nis = {}
+    for c in (True, False):
+        out = [e for e in run(ncr, samples, kind="ukf", consider_design=c)[1] if e.t > 1.5 and e.in_contact]
+        nis[c] = np.mean([e.nis / e.nis_dof for e in out])
+    assert nis[True] < 0.95 * nis[False], nis

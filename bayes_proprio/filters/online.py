@@ -22,12 +22,13 @@ per correlation time (``NoiseModel.model_correlation_s``) instead of once per up
 reported covariance adds the design's consider term (:mod:`.consider`).  The NIS reported in
 every estimate, and tested by the monitor, is the innovation against the sensors' noise
 (``nis_reference="sensor"``) or the sensors plus the model error counted once (``"model"``),
-plus the prior's spread of the directly measured force (:func:`reference_nis`).  The monitor
+plus the prior's spread of the directly measured force and the design's constant error
+(:func:`reference_nis`).  The monitor
 tests contacts only (its window restarts at every onset and offset): in free motion a design a
 few percent off raised it, which is the calibration's business, not a second contact.  On an
 exactly known design a single contact runs at 0.45 per degree of freedom and two at 2.9
 (tests/test_filters.py); against the twin the two-contact scenario's windowed median is 3.4
-against 0.5-1.2 for the single contacts (``"sensor"``).
+against 0.5-0.7 for the single contacts (``"sensor"``).
 
 Without contact the torque channels calibrate the cable offsets (:mod:`.offsets`); at every
 onset, and every 0.5 s without contact, the estimator switches to the calibrated design
@@ -68,18 +69,23 @@ _SKIP = SampleFlag.NAN | SampleFlag.SATURATED | SampleFlag.MALFORMED
 def reference_nis(y: np.ndarray, C: np.ndarray) -> float:
     r"""The monitor's statistic: the innovation ``y`` (m,) against the covariance ``C`` (m, m).
 
-    The monitor passes ``C = R_w + H_F P^-_{FF} H_F^T``: the reference noise (the sensors', or
-    with the model error counted once) and the prior's spread of the force, which the F/T
-    measures directly and which a fast random walk lets follow its sample (so the innovation
-    carries the last sample's noise).  The prior's spread of ``s_c`` and ``eta`` is left out:
-    it carries the model error counted per correlation time and would hide any mismatch.  With
-    ``C = R_w`` alone this equals the post-fit residual ``r = (I - H K) y`` against the
-    covariance ``R_w`` gives it, ``(I - H K) R_w (I - H K)^T`` (``I - H K`` is invertible), and
-    is chi-square with ``m`` dof when the prior is right; the shortcut ``r^T R_w^{-1} r``
-    instead read the F/T noise the force passes on to the predicted moment (times the lever arm)
-    as a mismatch.  On a single contact of an exactly known design the statistic runs at 0.45
-    per degree of freedom, with two contacts at 2.9 (tests/test_filters.py; :class:`NISMonitor`
-    flags above 2).
+    The monitor passes ``C = R_w + H_F P^-_{FF} H_F^T + D C_p D^T``:
+
+    * the reference noise ``R_w`` (the sensors', or with the model error counted once);
+    * the prior's spread of the force, which the F/T measures directly and which a fast random
+      walk lets follow its sample (so the innovation carries the last sample's noise);
+    * in contact, the innovation's part from the design's constant error,
+      ``y = ... + (G - H S) delta_p`` (:mod:`.consider`: ``D = G - H S``, ``C_p`` the design
+      parameters' covariance).
+
+    The prior's spread of ``s_c`` and ``eta`` is left out: it carries the model error counted
+    per correlation time and would hide any mismatch.  With ``C = R_w`` alone this equals the
+    post-fit residual ``r = (I - H K) y`` against the covariance ``R_w`` gives it,
+    ``(I - H K) R_w (I - H K)^T`` (``I - H K`` is invertible), and is chi-square with ``m`` dof
+    when the prior is right; the shortcut ``r^T R_w^{-1} r`` instead read the F/T noise the
+    force passes on to the predicted moment (times the lever arm) as a mismatch.  On a single
+    contact of an exactly known design the statistic runs at 0.45 per degree of freedom, with
+    two contacts at 2.9 (tests/test_filters.py; :class:`NISMonitor` flags above 2).
     """
     return float(y @ np.linalg.solve(C, y))
 
@@ -207,9 +213,9 @@ class OnlineEstimator:
         force: the sensors alone (``"sensor"``, the default), or the sensors plus the model's
         error counted once (``"model"``: quiet against any design error, and against a second
         contact too).  Measured against the twin (design 1-3 % off, offsets calibrated):
-        ``"sensor"`` flags 65 % of the two-contact scenario's estimates and 0-28 % of the single
+        ``"sensor"`` flags 61 % of the two-contact scenario's estimates and 0-14 % of the single
         contacts' (at reversals and direction changes of the force); ``"model"`` flags 0 % and
-        0-6 %.
+        0-4 %.
     s_c_std_floor : float
         Lower bound of the ``s_c`` standard deviation while in contact [mm] (0: none; default 0.4,
         the spread of s_c errors this estimator shows against a twin whose design is a few percent
@@ -510,22 +516,24 @@ class OnlineEstimator:
         self.in_contact = True
         return wc
 
-    def _consider_update(self, H, x_prior, T, streams, keep, nominal) -> None:
-        # dz/dp for every block at the prior mean, refreshed every consider_every updates (slowly varying)
+    def _consider_rows(self, x_prior, T, streams, keep, nominal) -> np.ndarray | None:
+        """This update's rows of ``G = dz/dp`` (None if it cannot be had); ``G`` for every block at
+        the prior mean, refreshed every ``consider_every`` updates (it varies slowly)."""
         if self._G is None or self._G_on != self.in_contact or self.counters.updates % self.consider_every == 0:
             every = ("displacement", "force", "moment") if self.model.use_torques else ("displacement", "force")
             G = self.consider.measurement_jacobian(self.layout.clip(x_prior), T, every, self.in_contact,
                                                    self.model.side, nominal)
-            if G is None:
-                return  # a perturbed solve failed: keep the last sensitivity
-            self._G, self._G_on = G, self.in_contact
+            if G is not None:
+                self._G, self._G_on = G, self.in_contact
+            elif self._G is None or self._G_on != self.in_contact:
+                return None  # a perturbed solve failed and no sensitivity of this kind yet
         key = tuple(streams)
         rows = self._G_rows.get(key)
         if rows is None:
             nc = self.chain.n_cables
             rows = self._G_rows[key] = np.concatenate([np.arange(nc) if s_ == "displacement" else nc + np.arange(3)
                                                        if s_ == "force" else nc + 3 + np.arange(3) for s_ in streams])
-        self.consider.update(self.core.K, H, self._G[rows if keep.all() else rows[keep]])
+        return self._G[rows if keep.all() else rows[keep]]
 
     def _noises(self, streams, n_ft, n_enc, batch, T):
         """The update's noise ``R`` and the one the NIS monitor tests against (``nis_reference``)."""
@@ -574,6 +582,7 @@ class OnlineEstimator:
                 z, hx, H, R, Rw = z[k], hx[k], H[k], R[k[:, None], k], Rw[k[:, None], k]
             ok = self.core.update_linearised(z, R, hx, H)
         if ok:
+            Gk = None
             if on:
                 if self.kind == "ukf":  # the statistical linearisation H = Pxz^T P^-1
                     H = np.linalg.solve(P_prior, self.core.Pxz).T
@@ -581,9 +590,14 @@ class OnlineEstimator:
                 # its F/T sample carries the last sample's noise); without contact it is zero
                 Hf = H[:, :3]
                 Rw = Rw + Hf @ P_prior[:3, :3] @ Hf.T
+                if self.consider is not None:  # the design's consider term, in contact
+                    Gk = self._consider_rows(x_prior, T, streams, keep, batch[0])
+                if Gk is not None:  # and the innovation's part from the design's constant error
+                    D = Gk - H @ self.consider.S
+                    Rw = Rw + D @ self._parameter_cov @ D.T
             self._nis_white = reference_nis(self.core.y, Rw)
-            if self.consider is not None and on:  # the design's consider term, in contact
-                self._consider_update(H, x_prior, T, streams, keep, batch[0])
+            if Gk is not None:
+                self.consider.update(self.core.K, H, Gk)
         # next time, row i starts from this update's row i (sigma point i, or the i-th step)
         self._warm = batch
         tip = batch.tip[0]
