@@ -124,6 +124,7 @@ class MeasurementModel:
         self._default_sens = np.diag([c.unloaded_length / c.axial_stiffness for c in self.design.cables])
         self._G = np.vstack([self._default_sens, self._J_T])  # [dDelta/dT ; dW^in/dT], rows 0..n_cab refreshed per call
         self._offset_cov: np.ndarray | None = None
+        self._block_rows: dict[tuple, np.ndarray] = {}
 
     def offset_covariance(self) -> np.ndarray:
         """Covariance (n_cab, n_cab) [mm^2] of the offsets' error: one common relative error of
@@ -147,6 +148,18 @@ class MeasurementModel:
             if s == "moment" and not self.use_torques:
                 raise InputError("the moment block is off (use_torques=False); build the model with use_torques=True")
         return out
+
+    def block_rows(self, streams: Sequence[str]) -> np.ndarray:
+        """Row indices of the blocks ``streams`` (in their order) in the layout of all blocks,
+        ``[displacement (n_cab), force (3), moment (3)]``; cached per tuple of blocks."""
+        key = tuple(streams)
+        rows = self._block_rows.get(key)
+        if rows is None:
+            nc = self.chain.n_cables
+            start = {"displacement": 0, "force": nc, "moment": nc + 3}
+            rows = self._block_rows[key] = np.concatenate(
+                [start[s] + np.arange(nc if s == "displacement" else 3) for s in self.streams(key)])
+        return rows
 
     def dim(self, streams: Sequence[str] | None = None) -> int:
         return sum(self.chain.n_cables if s == "displacement" else 3 for s in self.streams(streams))
@@ -294,8 +307,7 @@ class MeasurementModel:
         # the decoupled force is measured directly: its model error, if any, is white
         sensor[nc:nc + 3, nc:nc + 3] += np.eye(3) * nm.model_force_std**2
         model[nc + 3:, nc + 3:] = np.eye(3) * nm.model_moment_std**2
-        idx = {"displacement": np.arange(nc), "force": np.arange(nc, nc + 3), "moment": np.arange(nc + 3, nc + 6)}
-        sel = np.concatenate([idx[s] for s in streams])
+        sel = self.block_rows(streams)
         # the displacement block comes first when present
         j_moment = (sum(nc if s_ == "displacement" else 3 for s_ in streams[: streams.index("moment")])
                     if "moment" in streams else -1)

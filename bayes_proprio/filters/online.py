@@ -295,7 +295,6 @@ class OnlineEstimator:
         self.consider = DesignConsider(self.chain, dim) if consider_design else None
         self._parameter_cov = DesignConsider.parameter_covariance(self.model)
         self._G: np.ndarray | None = None  # dz/dp for all blocks (DesignConsider.measurement_jacobian)
-        self._G_rows: dict[tuple, np.ndarray] = {}
         self._G_on = False
         self.consider_every = 50
 
@@ -520,19 +519,13 @@ class OnlineEstimator:
         """This update's rows of ``G = dz/dp`` (None if it cannot be had); ``G`` for every block at
         the prior mean, refreshed every ``consider_every`` updates (it varies slowly)."""
         if self._G is None or self._G_on != self.in_contact or self.counters.updates % self.consider_every == 0:
-            every = ("displacement", "force", "moment") if self.model.use_torques else ("displacement", "force")
-            G = self.consider.measurement_jacobian(self.layout.clip(x_prior), T, every, self.in_contact,
+            G = self.consider.measurement_jacobian(self.layout.clip(x_prior), T, self.model.streams(), self.in_contact,
                                                    self.model.side, nominal)
             if G is not None:
                 self._G, self._G_on = G, self.in_contact
             elif self._G is None or self._G_on != self.in_contact:
                 return None  # a perturbed solve failed and no sensitivity of this kind yet
-        key = tuple(streams)
-        rows = self._G_rows.get(key)
-        if rows is None:
-            nc = self.chain.n_cables
-            rows = self._G_rows[key] = np.concatenate([np.arange(nc) if s_ == "displacement" else nc + np.arange(3)
-                                                       if s_ == "force" else nc + 3 + np.arange(3) for s_ in streams])
+        rows = self.model.block_rows(streams)
         return self._G[rows if keep.all() else rows[keep]]
 
     def _noises(self, streams, n_ft, n_enc, batch, T):

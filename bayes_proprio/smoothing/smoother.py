@@ -507,7 +507,7 @@ class SessionSmoother:
         contact keyframes got none because a chain solve did not converge (diagnostics
         ``consider_failures``)."""
         lay = self.layout
-        K, nc = len(plan.items), lay.n_cables
+        K = len(plan.items)
         out = np.zeros((K, lay.dim, lay.dim))
         idx = [k for k, it in enumerate(plan.items) if it.in_contact and it.streams and lins[k] is not None
                and lins[k].last_good is not None]
@@ -520,7 +520,6 @@ class SessionSmoother:
         nominal = self.model.solve(X, T, on)
         consider = DesignConsider(self.chain, lay.dim)
         G = consider.measurement_jacobian_batch(X, T, every, on, self.model.side, nominal)
-        start = dict(zip(every, np.cumsum([0] + [nc if s_ == "displacement" else 3 for s_ in every])))
         C_p = DesignConsider.parameter_covariance(self.model)
         failures = 0
         for b, k in enumerate(idx):
@@ -533,8 +532,7 @@ class SessionSmoother:
             if Gb is None:
                 failures += 1
                 continue
-            rows = np.concatenate([start[s_] + np.arange(nc if s_ == "displacement" else 3) for s_ in it.streams])
-            rows = rows[np.asarray(it.rows)]
+            rows = self.model.block_rows(it.streams)[np.asarray(it.rows)]
             free = np.concatenate([np.arange(4), 4 + np.flatnonzero(it.regime.code() == 0)])  # 0: stuck
             S = gls_sensitivity(lins[k].last_good[2], it.R, Gb[rows], free)
             out[k] = S @ C_p @ S.T
