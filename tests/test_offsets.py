@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bayes_proprio.decoupling import cable_wrench, decouple
+from bayes_proprio.decoupling import cable_jacobian, cable_wrench, decouple
 from bayes_proprio.errors import InputError, ShapeError
 from bayes_proprio.filters.offsets import OffsetSelfCalibration
 from bayes_proprio.measurement import NoiseModel
@@ -136,3 +136,29 @@ def test_a_moment_bias_left_by_the_tare_is_not_read_as_an_offset_error(ncr):
     assert abs(ratios[None] - 0.98) > 10 * sds[None], (ratios, sds)  # the bias became an offset error
     with pytest.raises(InputError, match="bias_std"):
         OffsetSelfCalibration(ncr, bias_std=0.0)
+
+
+def test_block_mean_tensions_count_their_own_noise(ncr):
+    """A smoother's keyframe averages n_T tension samples: the errors-in-variables terms scale
+    with sigma_T^2 / n_T.  Counting one sample's noise over-corrects them and biases the offset
+    (the smoother's s_c was 0.02-0.05 mm off at 100 Hz keyframes because of it)."""
+    truth = ncr.scaled(offset=0.98)
+    d_nom = np.array([c.offset for c in ncr.cables])
+    n_T, n_ft = 16, 70  # a 10 ms keyframe: 1.6 kHz tensions, 7 kHz F/T
+    J = cable_jacobian(ncr)
+    ratios, sds = {}, {}
+    for counted in (n_T, 1):
+        cal = OffsetSelfCalibration(ncr, NoiseModel(), floor_rel=0.0)
+        nm = cal.noise
+        rng = np.random.default_rng(3)
+        for T in np.column_stack([np.linspace(0.25, 0.6, 3000), np.zeros(3000)]):
+            T_meas = T + rng.normal(0, nm.tension_std, (n_T, 2))  # the block's tension samples
+            w = cable_wrench(truth, T) + rng.normal(0, nm.ft_std, 6) / np.sqrt(n_ft)
+            # each F/T sample decoupled (linearly, as the keyframes are) with the tension sample in
+            # force: the block mean carries the mean of their noise
+            m = (w - T_meas.mean(axis=0) @ J.T)[3:]
+            cal.add(m, T_meas.mean(axis=0), n_ft, n_tension=counted)
+        ratios[counted] = cal.offsets[0] / d_nom[0]
+        sds[counted] = cal.std[0] / d_nom[0]
+    assert abs(ratios[n_T] - 0.98) < 3 * sds[n_T], (ratios, sds)  # 0.9805 +- 0.0016
+    assert abs(ratios[1] - 0.98) > 3 * sds[1], (ratios, sds)  # one sample's noise counted: biased

@@ -167,7 +167,10 @@ def test_contact_onset_matches_the_online_estimator(smoother, session, ukf):
 def test_fixed_lag_marginals_equal_a_batch_solve_of_the_same_graph(ncr, ncr_model, short):
     """Lag beyond the session: iSAM2's marginals = gtsam.Marginals after Levenberg-Marquardt on the graph
     (the design's consider term, added to the output, left out: it is not in the graph)."""
-    sm = SessionSmoother(ncr, lag_s=5.0, chain=ncr_model, consider_design=False)
+    # eta relinearised past 1e-3 (default 1e-2): the test compares the marginals, not iSAM2's
+    # linearisation threshold (at 1e-2 some eta means differ from LM's by 0.02 sd)
+    sm = SessionSmoother(ncr, lag_s=5.0, chain=ncr_model, consider_design=False,
+                         relinearize_threshold=np.array([1e-3, 1e-3, 1e-3, 0.1, 1e-3, 1e-3]))
     plan = sm.plan(short[0])
     res = sm.run(plan, "isam2")
     graph, values, _ = sm.build_graph(plan)

@@ -115,7 +115,7 @@ class OffsetSelfCalibration:
         self._info0 = np.diag(1.0 / prior_var)
         self._floor_var = (self.floor_rel * scale) ** 2
         # per F/T sample count: the block noise's information and the errors-in-variables terms
-        self._Vi: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._Vi: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -125,11 +125,19 @@ class OffsetSelfCalibration:
         self.blocks = 0
         self._pending.clear()
 
-    def add(self, moment: np.ndarray, tensions: np.ndarray, n_ft: int, t: float | None = None) -> None:
+    def add(self, moment: np.ndarray, tensions: np.ndarray, n_ft: int, t: float | None = None,
+            n_tension: int = 1) -> None:
         """One contact-free block: the decoupled moment (3,) [N*mm] (block mean over ``n_ft``
         F/T samples, decoupled with the *nominal* design's offsets) and the tensions (n_cab,) [N].
         With its time ``t`` [s] the block waits ``holdoff_s`` in :meth:`commit` (or is dropped
-        by :meth:`discard`); without, it is committed at once."""
+        by :meth:`discard`); without, it is committed at once.
+
+        ``n_tension`` is the number of tension samples the block's tensions average (1 online,
+        where one tension sample decouples the block; a smoother's keyframe averages
+        ``n_T``): the tension noise in the regressor and in the moment is then ``sigma_T^2 /
+        n_T``, and so are the errors-in-variables products removed.  Counting one sample's
+        noise for a block mean over-corrects them and biases the offsets (by 0.13 % of the
+        loaded cable's offset at 100 Hz keyframes on the twin, 0.02 mm of ``s_c``)."""
         m = np.asarray(moment, float)
         T = np.asarray(tensions, float)
         if m.shape != (3,) or T.shape != (self.design.n_cables,):
@@ -137,36 +145,37 @@ class OffsetSelfCalibration:
                              f"got {m.shape} and {T.shape}")
         if not (np.all(np.isfinite(m)) and np.all(np.isfinite(T))) or n_ft < 1:
             return  # a flagged block teaches nothing
+        n_T = max(int(n_tension), 1)
         if t is None:
-            self._commit(m, T, int(n_ft))
+            self._commit(m, T, int(n_ft), n_T)
         else:
-            self._pending.append((float(t), m.copy(), T.copy(), int(n_ft)))
+            self._pending.append((float(t), m.copy(), T.copy(), int(n_ft), n_T))
 
     def commit(self, t_now: float) -> None:
         """Commit the pending blocks at least ``holdoff_s`` older than ``t_now`` [s]."""
         while self._pending and self._pending[0][0] <= t_now - self.holdoff_s:
-            _, m, T, n = self._pending.popleft()
-            self._commit(m, T, n)
+            _, m, T, n, n_T = self._pending.popleft()
+            self._commit(m, T, n, n_T)
 
     def discard(self) -> None:
         """Drop the pending blocks (a contact was detected: they may hold its rising force)."""
         self._pending.clear()
 
-    def _commit(self, m: np.ndarray, T: np.ndarray, n_ft: int) -> None:
+    def _commit(self, m: np.ndarray, T: np.ndarray, n_ft: int, n_tension: int = 1) -> None:
         used = T > self.min_tension_n
         if not used.any():
             return
         T = np.where(used, T, 0.0)
         A = self._dm * T[None, :]
-        c = self._Vi.get(n_ft)
+        c = self._Vi.get((n_ft, n_tension))
         if c is None:
             nm = self.noise
-            V = np.diag(np.asarray(nm.ft_std, float)[3:] ** 2) / n_ft + nm.tension_std**2 * (self._J_m @ self._J_m.T)
+            s2 = nm.tension_std**2 / n_tension  # the noise of the block's tensions
+            V = np.diag(np.asarray(nm.ft_std, float)[3:] ** 2) / n_ft + s2 * (self._J_m @ self._J_m.T)
             Vi = np.linalg.inv(V)
-            s2 = nm.tension_std**2
             # errors in variables: the tension noise nu is in the regressor A and, through the
             # decoupling (-J_m nu), in the moment; their expected products are removed
-            c = self._Vi[n_ft] = (Vi, s2 * np.diag(self._dm.T @ Vi @ self._dm), s2 * np.diag(self._dm.T @ Vi @ self._J_m))
+            c = self._Vi[(n_ft, n_tension)] = (Vi, s2 * np.diag(self._dm.T @ Vi @ self._dm), s2 * np.diag(self._dm.T @ Vi @ self._J_m))
         Vi, eiv_info, eiv_vec = c
         H = np.hstack([A, np.eye(3)]) if self._nb else A  # [offset errors, moment bias]
         n = len(T)

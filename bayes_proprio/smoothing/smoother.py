@@ -364,7 +364,7 @@ class SessionSmoother:
             for t_on, t_off in kf.segments:  # the hold-off: a contact's force rises and decays below the threshold
                 free &= ~((kf.t >= t_on - cal.holdoff_s) & (kf.t <= t_off + cal.holdoff_s))
             for k in np.flatnonzero(free):
-                cal.add(kf.wrench[k, 3:], kf.tensions[k], int(kf.n_ft[k]))
+                cal.add(kf.wrench[k, 3:], kf.tensions[k], int(kf.n_ft[k]), n_tension=int(kf.n_tension[k]))
             if cal.blocks:
                 self.offset_calibration = cal
                 self._use_design(cal.calibrated_design(), cal.std)
