@@ -15,6 +15,7 @@ from bayes_proprio.decoupling import cable_jacobian
 from bayes_proprio.errors import InputError, SessionError
 from bayes_proprio.filters.online import OnlineEstimator
 from bayes_proprio.measurement import MeasurementModel
+from bayes_proprio.mechanics.chain import ChainModel
 from bayes_proprio.samples import Sample, SampleFlag, Stream
 from bayes_proprio.session import SessionWriter, read_estimates
 from bayes_proprio.smoothing import (
@@ -27,6 +28,7 @@ from bayes_proprio.smoothing import (
     smooth_session,
     state_key,
     stream_arrays,
+    tip_contact_segments,
 )
 
 from .synthetic import stream
@@ -444,3 +446,39 @@ def test_design_consider_widens_only_the_contact_marginals(ncr, ncr_model, short
     assert c.sum() > 20 and np.all(extra[c, 3, 3] >= 0) and np.median(extra[c, 3, 3]) > 0
     assert np.linalg.eigvalsh(extra[c]).min() > -1e-9
     assert on_.settings["consider_design"] and not off.settings["consider_design"]
+
+
+def test_tip_test_keeps_a_contact_whose_interval_holds_the_tip_and_moves_no_body_contact(ncr, ncr_model):
+    L, K = 21.9, 40
+    on = np.r_[np.zeros(5, bool), np.ones(15, bool), np.zeros(5, bool), np.ones(15, bool)]
+    mean = np.zeros((K, 6))
+    cov = np.tile(np.eye(6), (K, 1, 1))
+    cov[:, 3, 3] = 0.4**2
+    mean[5:20, 3] = L - 0.5  # 1.25 sd from the tip: a tip contact pulled inside
+    mean[25:40, 3] = L - 1.0  # 2.5 sd: a body contact near the tip
+    segs = tip_contact_segments(mean, cov, on, 3, L, 1.96)
+    assert [(a, b) for a, b, _ in segs] == [(5, 20)]
+    assert segs[0][2] == pytest.approx(1.25)
+    assert tip_contact_segments(mean, cov, on, 3, L, 3.0)[1][:2] == (25, 40)
+    with pytest.raises(InputError, match="tip_test_z|threshold"):
+        tip_contact_segments(mean, cov, on, 3, L, 0.0)
+    with pytest.raises(InputError, match="tip_test_z"):
+        SessionSmoother(ncr, chain=ncr_model, tip_test_z=-1.0)
+
+
+def test_a_tip_load_is_smoothed_at_the_tip_and_flagged(ncr, ncr_model, smoothed):
+    samples, _ = stream(ncr, duration=2.0, contacts=[(np.array([-0.1, 0.0, 0.0]), ncr.length, -1.0)], onset=1.0,
+                        ramp=0.8, seed=5)
+    stiff = ncr.scaled(stiffness=1.03)  # the estimator's backbone 3 % too stiff: the MAP lies inside the tip
+    chain = ChainModel(stiff)
+    on = SessionSmoother(stiff, chain=chain).run(samples)
+    off = SessionSmoother(stiff, chain=chain, tip_test_z=None).run(samples)
+    c = on.in_contact
+    assert c.sum() > 20 and np.array_equal(on.at_tip, c)
+    np.testing.assert_array_equal(on.mean[c, 3], ncr.length)
+    assert off.at_tip.sum() == 0 and np.mean(off.mean[c, 3]) < ncr.length - 0.05  # 21.79 mm
+    np.testing.assert_array_equal(on.cov, off.cov)  # the covariance is the marginal's
+    assert len(on.diagnostics["tip_contacts"]) == 1 and on.diagnostics["tip_contacts"][0]["d"] < 1.96
+    assert all("tip-contact" in e.updates for e, k in zip(on.estimates(), c) if k)
+    # the body contact at 13 mm stays where the data put it
+    assert smoothed.at_tip.sum() == 0 and smoothed.diagnostics["tip_contacts"] == []

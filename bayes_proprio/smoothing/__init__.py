@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from .graph import GraphPlan, KeyframePlan, PriorSettings, keyframe_factors, plan_graph, state_key
 from .keyframes import Keyframes, StreamArrays, build_keyframes, keyframe_noise, segment_contacts, stream_arrays
-from .smoother import METHODS, SessionSmoother, SmootherError, SmootherResult, smooth_session
+from .smoother import METHODS, SessionSmoother, SmootherError, SmootherResult, smooth_session, tip_contact_segments
 from .uncertainty import ShapeBounds, planar_nodes_batch, propagate_shape
 
 __all__ = [
@@ -38,4 +38,5 @@ __all__ = [
     "smooth_session",
     "state_key",
     "stream_arrays",
+    "tip_contact_segments",
 ]

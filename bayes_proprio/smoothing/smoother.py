@@ -70,7 +70,8 @@ from .graph import GraphPlan, PriorSettings, keyframe_factors, plan_graph, propa
 from .keyframes import Keyframes, build_keyframes, stream_arrays
 from .uncertainty import Z95, ShapeBounds, propagate_shape
 
-__all__ = ["METHODS", "SessionSmoother", "SmootherError", "SmootherResult", "floor_s_c_std", "smooth_session"]
+__all__ = ["METHODS", "SessionSmoother", "SmootherError", "SmootherResult", "floor_s_c_std", "smooth_session",
+           "tip_contact_segments"]
 
 #: Back ends of :class:`SessionSmoother`.
 METHODS = ("isam2", "batch-fixed-lag", "full")
@@ -100,6 +101,8 @@ class SmootherResult:
     converged : bool   the optimiser met its tolerance and every chain solve converged
     diagnostics : dict   timings [s], iterations, chain solves, cache hits, counters
     settings : dict   the smoother's settings (JSON-serialisable)
+    at_tip : ndarray (K,) bool   keyframes of contacts placed at the tip by the tip test
+        (:func:`tip_contact_segments`; their ``s_c`` is ``L``, their covariance the marginal's)
     """
 
     t: np.ndarray
@@ -117,6 +120,7 @@ class SmootherResult:
     converged: bool = True
     diagnostics: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
+    at_tip: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -135,7 +139,8 @@ class SmootherResult:
         """One :class:`~bayes_proprio.estimates.Estimate` per keyframe."""
         return [Estimate(t=float(self.t[k]), mean=self.mean[k].copy(), cov=self.cov[k].copy(), layout=self.layout,
                          in_contact=bool(self.in_contact[k]), regime=self.regimes[k],
-                         updates=(("smoothed", "baseline-init") if self.onset[k] else ("smoothed",)) + self.streams[k],
+                         updates=(("smoothed", "baseline-init") if self.onset[k] else ("smoothed",))
+                         + (("tip-contact",) if len(self.at_tip) and self.at_tip[k] else ()) + self.streams[k],
                          tip_position=self.shape.tip[k].copy(),
                          status="ok" if not self.shape.failed[k] else "shape-solve-failed")
                 for k in range(len(self))]
@@ -144,7 +149,7 @@ class SmootherResult:
         """Store into ``/estimates/<name>`` of a finished session file (:func:`~bayes_proprio.session.write_estimates`).
 
         Besides ``t, mean, cov`` the set holds ``tip_pos, tip_lo95, tip_hi95`` (K, 3) [mm],
-        ``in_contact, onset`` (K,), ``regime`` (K, n_cab), ``bounds95_lo, bounds95_hi``
+        ``in_contact, onset, at_tip`` (K,), ``regime`` (K, n_cab), ``bounds95_lo, bounds95_hi``
         (K, dim), ``backbone, backbone_lo95, backbone_hi95`` (K, P, 3) [mm] (design nodes),
         and the status, method, settings and diagnostics in its metadata.
         """
@@ -154,6 +159,7 @@ class SmootherResult:
         extra = {
             "tip_pos": self.shape.tip, "tip_lo95": self.shape.tip_lo95, "tip_hi95": self.shape.tip_hi95,
             "in_contact": self.in_contact.astype(bool), "onset": self.onset.astype(bool), "regime": self.regime,
+            "at_tip": (self.at_tip if len(self.at_tip) else np.zeros(len(self), bool)).astype(bool),
             "bounds95_lo": lo, "bounds95_hi": hi, "backbone": self.shape.nodes,
             "backbone_lo95": self.shape.nodes_lo95, "backbone_hi95": self.shape.nodes_hi95,
         }
@@ -182,6 +188,53 @@ def floor_s_c_std(cov: np.ndarray, in_contact: np.ndarray, index: int, floor: fl
     out = np.array(cov, dtype=float, copy=True)
     short = np.where(np.asarray(in_contact, bool), np.maximum(floor**2 - out[:, index, index], 0.0), 0.0)
     out[:, index, index] += short
+    return out
+
+
+def tip_contact_segments(mean: np.ndarray, cov: np.ndarray, in_contact: np.ndarray, index: int, length: float,
+                         z: float) -> list[tuple[int, int, float]]:
+    r"""Contact segments whose data cannot tell their contact from one at the tip ``s_c = L``.
+
+    A contact at the distal end is a case of its own (tip loads, a probe's tip on tissue): the
+    point ``s_c = L`` is the bound of the state, where the MAP of a contact at the tip lies
+    inside by the noise and by what the design's error moves it (the online filter projects
+    its state on the bound after every update, which keeps it there).  Per contact segment
+    (a run of contact keyframes) the test statistic is the segment's mean distance from the
+    tip in units of its median reported standard deviation,
+
+    .. math::  d = \overline{(L - \hat s_c)} \,/\, \operatorname{median}(\sigma_{s_c}),
+
+    and the tip hypothesis is kept when ``d < z`` (the tip lies inside the segment's
+    ``z``-interval: at 1.96 the 95 % one).  A body contact a few standard deviations from the
+    tip is never moved.
+
+    Parameters
+    ----------
+    mean : ndarray (K, dim)   smoothed states (``s_c`` [mm] at ``index``)
+    cov : ndarray (K, dim, dim)   their reported covariances
+    in_contact : ndarray (K,) bool
+    index : int   the ``s_c`` component
+    length : float   backbone length ``L`` [mm]
+    z : float   threshold of the test (> 0)
+
+    Returns
+    -------
+    list of (start, stop, d)
+        Keyframe ranges ``[start, stop)`` that pass the test, with their statistic.
+    """
+    if not (np.isfinite(z) and z > 0):
+        raise InputError(f"tip test threshold z = {z!r} must be a positive number of standard deviations")
+    on = np.asarray(in_contact, bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(np.int8), [0]])))
+    out = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        sd = np.sqrt(np.maximum(cov[a:b, index, index], 0.0))
+        med = float(np.median(sd))
+        if not med > 0:
+            continue
+        d = float(np.mean(length - mean[a:b, index])) / med
+        if d < z:
+            out.append((int(a), int(b), d))
     return out
 
 
@@ -265,6 +318,11 @@ class SessionSmoother:
         as the online filter; :meth:`_design_consider`): the offsets, stiffness and cable
         modulus are off by a constant, which the graph's model error, counted once per
         correlation time, does not hold.
+    tip_test_z : float or None
+        Place a contact segment at the tip (``s_c = L``) when the tip lies inside its
+        ``tip_test_z``-interval (:func:`tip_contact_segments`; default 1.96, the 95 % one;
+        None: off).  The covariance is left as the marginal's; the keyframes are flagged
+        (:attr:`SmootherResult.at_tip`, ``"tip-contact"`` in the estimates' updates).
     """
 
     def __init__(self, design: RobotDesign, rate_hz: float = 100.0, lag_s: float = 0.5, method: str = "isam2",
@@ -276,7 +334,7 @@ class SessionSmoother:
                  lm_max_iterations: int = 100,
                  shape_method: str = "linearization", model_scale: float | None = None, s_c_std_floor: float = 0.4,
                  chain: ChainModel | None = None, self_calibrate_offsets: bool = True,
-                 consider_design: bool = True):
+                 consider_design: bool = True, tip_test_z: float | None = 1.96):
         if method not in METHODS:
             raise InputError(f"method = {method!r}; use one of {METHODS}")
         if not (np.isfinite(rate_hz) and rate_hz > 0):
@@ -291,6 +349,10 @@ class SessionSmoother:
         self.self_calibrate_offsets = bool(self_calibrate_offsets)
         self.offset_calibration: OffsetSelfCalibration | None = None
         self.consider_design = bool(consider_design)
+        if tip_test_z is not None and not (np.isfinite(tip_test_z) and tip_test_z > 0):
+            raise InputError(f"tip_test_z = {tip_test_z!r} must be a positive number of standard deviations, "
+                             "or None to place no contact at the tip")
+        self.tip_test_z = None if tip_test_z is None else float(tip_test_z)
         self.layout = self.model.layout
         self.process = RegimeRandomWalk(self.layout, **(process or {}))
         self.priors = priors or PriorSettings()
@@ -338,6 +400,7 @@ class SessionSmoother:
                 "relinearize_skip": self.relinearize_skip, "read_every": self.read_every, "shape_method": self.shape_method,
                 "model_scale": self.model_scale, "s_c_std_floor": self.s_c_std_floor,
                 "self_calibrate_offsets": self.self_calibrate_offsets, "consider_design": self.consider_design,
+                "tip_test_z": self.tip_test_z,
                 "design": self.design.name}
 
     # ------------------------------------------------------------------ stages
@@ -457,6 +520,12 @@ class SessionSmoother:
             extra, consider_failures = self._design_consider(plan, mean, lins)
             cov = cov + extra
         cov = floor_s_c_std(cov, on, self.layout.s_c, self.s_c_std_floor)
+        at_tip = np.zeros(len(items), bool)
+        tips = [] if self.tip_test_z is None else \
+            tip_contact_segments(mean, cov, on, self.layout.s_c, self.layout.length, self.tip_test_z)
+        for a, b, _ in tips:
+            mean[a:b, self.layout.s_c] = self.layout.length
+            at_tip[a:b] = True
         nT = np.maximum(plan.keyframes.n_tension, 1)
         SigT = (self.model.noise_model.tension_std**2 / nT)[:, None, None] * np.eye(self.layout.n_cables)
         shape = propagate_shape(self.model, mean, cov, T, on, self.shape_method, warm_q, linearizations=lins,
@@ -483,6 +552,8 @@ class SessionSmoother:
                      "baseline_evaluations": plan.baseline_evaluations, "refused_onsets": plan.refused_onsets,
                      "init_solve_failures": plan.init_solve_failures, "counters": plan.keyframes.counters,
                      "segments": [list(s) for s in plan.keyframes.segments],
+                     "tip_contacts": [{"t_on": float(plan.keyframes.t[a]), "t_off": float(plan.keyframes.t[b - 1]),
+                                       "d": d} for a, b, d in tips],
                      "offsets_mm": [c.offset for c in self.design.cables],
                      "offsets_std_mm": None if self.offset_calibration is None else self.offset_calibration.std.tolist(),
                      "moment_bias_nmm": (None if self.offset_calibration is None or self.offset_calibration.moment_bias
@@ -495,7 +566,7 @@ class SessionSmoother:
             onset=np.array([it.onset for it in items]), regime=np.array([r.code() for r in regimes], dtype=np.int8),
             regimes=regimes, streams=[it.streams for it in items], shape=shape, method=method,
             status=";".join(status) if status else "ok", converged=converged, diagnostics=diag,
-            settings={**self.settings(), "method": method})
+            settings={**self.settings(), "method": method}, at_tip=at_tip)
 
     def _design_consider(self, plan: GraphPlan, mean: np.ndarray, lins: list) -> tuple[np.ndarray, int]:
         """The design's consider covariance (K, dim, dim) of the contact keyframes: the
