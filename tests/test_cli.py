@@ -60,7 +60,8 @@ def test_bench_unknown(capsys):
 def test_bench_filter_quick(tmp_path, capsys):
     assert main(["bench", "filter", "--quick", "--out", str(tmp_path)]) == 0
     fig = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    for k in ("ukf_per_s", "ekf_per_s", "baseline_per_s", "reference_ukf_per_s"):
+    for k in ("ukf_per_s", "ekf_per_s", "baseline_per_s", "reference_ukf_per_s", "ukf_contact_per_s", "ukf_free_per_s",
+              "ekf_contact_per_s", "ekf_free_per_s"):
         assert fig[k] > 0
 
 

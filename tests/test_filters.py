@@ -234,3 +234,21 @@ def test_the_contact_statistic_is_chi_with_three_dof_without_contact(ncr):
     assert abs(np.median(m) - stats.chi(3).median()) < 0.12, np.median(m)
     assert np.mean(m > 3.0) < 2 * stats.chi(3).sf(3.0), np.mean(m > 3.0)
     assert est.counters.onsets == 0
+
+
+def test_ukf_without_contact_skips_the_sigma_points_the_model_does_not_look_at(ncr, ncr_model):
+    """Without contact the chain ignores F and s_c: the 8 sigma points that move only them are
+    not solved, and the estimates are those of solving all 13 (to rounding: the chain carries its
+    chord Jacobian from call to call, so the solves' history differs)."""
+    samples, _ = stream(ncr, duration=1.6, contacts=[(F_TRUE, S_TRUE, -1.0)], onset=0.9, seed=7)
+    fast = OnlineEstimator(ncr, kind="ukf", side=-1.0, chain=ncr_model)
+    solved = []
+    inner = fast._solved_sigma_points
+    fast._solved_sigma_points = lambda sig, on: solved.append((on, len(inner(sig, on)))) or inner(sig, on)
+    a = list(fast.run(samples))
+    b = list(OnlineEstimator(ncr, kind="ukf", side=-1.0, chain=ncr_model, skip_inert_sigma_points=False).run(samples))
+    assert {n for on, n in solved if not on} == {5} and {n for on, n in solved if on} == {13}
+    assert sum(not e.in_contact for e in a) > 100 and sum(e.in_contact for e in a) > 100
+    for what in ("mean", "cov", "tip_position"):
+        np.testing.assert_allclose([getattr(e, what) for e in a], [getattr(e, what) for e in b], rtol=1e-10,
+                                   atol=1e-14, err_msg=what)

@@ -228,6 +228,10 @@ class OnlineEstimator:
         (:mod:`.consider`: the offsets, stiffness and cable modulus are off by a constant, which
         ``R``'s model error, counted once per correlation time, does not hold).  The filter's
         own mean and covariance are unchanged.
+    skip_inert_sigma_points : bool
+        UKF: without contact, solve the chain only at the sigma points that move ``eta`` (the
+        model does not look at the force or ``s_c`` then; :meth:`_solved_sigma_points`); the
+        others predict what the mean does.  False solves every sigma point (a cross-check).
     """
 
     def __init__(self, design: RobotDesign, kind: str = "ukf", use_torques: bool = True, side: float = -1.0,
@@ -235,7 +239,8 @@ class OnlineEstimator:
                  contact_sigma: float = 6.0, onset_updates: int = 8, offset_updates: int = 16,
                  nis_window: int = 400, symmetrize_cov: bool = True, pd_floor: float | None = 1e-12,
                  chain: ChainModel | None = None, s_c_std_floor: float = 0.4, nis_reference: str = "sensor",
-                 self_calibrate_offsets: bool = True, consider_design: bool = True):
+                 self_calibrate_offsets: bool = True, consider_design: bool = True,
+                 skip_inert_sigma_points: bool = True):
         if nis_reference not in ("model", "sensor"):
             raise ValueError(f"nis_reference = {nis_reference!r}; use 'sensor' or 'model'")
         self.nis_reference = nis_reference
@@ -297,6 +302,8 @@ class OnlineEstimator:
         self._G: np.ndarray | None = None  # dz/dp for all blocks (DesignConsider.measurement_jacobian)
         self._G_on = False
         self.consider_every = 50
+        self.skip_inert_sigma_points = bool(skip_inert_sigma_points)
+        self._rows_cache: dict[int, np.ndarray] = {}
 
     def summary(self) -> dict:
         """What the estimator did, JSON-serialisable: the counters and the cable offsets in use
@@ -528,6 +535,28 @@ class OnlineEstimator:
         rows = self.model.block_rows(streams)
         return self._G[rows if keep.all() else rows[keep]]
 
+    def _solved_sigma_points(self, sig: np.ndarray, in_contact: bool) -> np.ndarray:
+        """Rows of ``sig`` whose prediction needs a chain solve (the mean is row 0).
+
+        Without contact the model does not look at the force or ``s_c`` (the process model
+        holds them apart, with no correlation to ``eta``), so a sigma point that differs from
+        the mean only there predicts what the mean does: it is not solved (8 of the 13 sigma
+        points of a two-cable robot; tests/test_filters.py checks the estimates against solving
+        every one).
+        """
+        if in_contact or not self.skip_inert_sigma_points:
+            return self._all_rows(len(sig))
+        d = sig[:, self.layout.eta] - sig[0, self.layout.eta]
+        moved = np.any(d != 0.0, axis=1)
+        moved[0] = True
+        return np.flatnonzero(moved)
+
+    def _all_rows(self, n: int) -> np.ndarray:
+        rows = self._rows_cache.get(n)
+        if rows is None:
+            rows = self._rows_cache[n] = np.arange(n)
+        return rows
+
     def _noises(self, streams, n_ft, n_enc, batch, T):
         """The update's noise ``R`` and the one the NIS monitor tests against (``nis_reference``)."""
         sensor = self.nis_reference == "sensor"
@@ -544,20 +573,26 @@ class OnlineEstimator:
         if self.kind == "ukf":
             sig = self.core.sigma_points()
             ns = len(sig)
+            solve = self._solved_sigma_points(sig, on)  # without contact F and s_c do not act
+            nsol = len(solve)
             if refresh:  # the sigma points, and the mean with each tension nudged, in one solve
-                X = np.vstack([sig, np.repeat(sig[:1], nc, axis=0)])
-                Tb = np.vstack([np.repeat(T[None], ns, axis=0), T + np.eye(nc) * self._dT])
+                X = np.vstack([sig[solve], np.repeat(sig[:1], nc, axis=0)])
+                Tb = np.vstack([np.repeat(T[None], nsol, axis=0), T + np.eye(nc) * self._dT])
             else:
-                X, Tb = sig, T
+                X, Tb = sig[solve], T
             w = self._warm
             if w is not None and len(w) != len(X):
                 w = w[0]  # a batch of another size: start every row from its mean's solution
             Zall, batch = m.predict(X, Tb, streams, on, w)
-            Z = Zall[:ns]
+            if nsol == ns:
+                Z = Zall[:ns]
+            else:  # a sigma point that differs from the mean only where the model does not look
+                Z = np.repeat(Zall[:1], ns, axis=0)
+                Z[solve] = Zall[:nsol]
             if not np.isfinite(Z).all():
                 return False, np.full(3, np.nan)
             if refresh:
-                self._sens = (batch.displacements[ns:] - batch.displacements[0]).T / self._dT
+                self._sens = (batch.displacements[nsol:] - batch.displacements[0]).T / self._dT
             R, Rw = self._noises(streams, n_ft, n_enc, batch, T)
             if not keep.all():
                 k = np.flatnonzero(keep)
