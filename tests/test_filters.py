@@ -244,7 +244,8 @@ def test_ukf_without_contact_skips_the_sigma_points_the_model_does_not_look_at(n
     fast = OnlineEstimator(ncr, kind="ukf", side=-1.0, chain=ncr_model)
     solved = []
     inner = fast._solved_sigma_points
-    fast._solved_sigma_points = lambda sig, on: solved.append((on, len(inner(sig, on)))) or inner(sig, on)
+    fast._solved_sigma_points = lambda sig, on: solved.append((on, len(sig) if inner(sig, on) is None
+                                                              else len(inner(sig, on)))) or inner(sig, on)
     a = list(fast.run(samples))
     b = list(OnlineEstimator(ncr, kind="ukf", side=-1.0, chain=ncr_model, skip_inert_sigma_points=False).run(samples))
     assert {n for on, n in solved if not on} == {5} and {n for on, n in solved if on} == {13}

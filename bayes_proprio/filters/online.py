@@ -303,7 +303,6 @@ class OnlineEstimator:
         self._G_on = False
         self.consider_every = 50
         self.skip_inert_sigma_points = bool(skip_inert_sigma_points)
-        self._rows_cache: dict[int, np.ndarray] = {}
 
     def summary(self) -> dict:
         """What the estimator did, JSON-serialisable: the counters and the cable offsets in use
@@ -535,8 +534,8 @@ class OnlineEstimator:
         rows = self.model.block_rows(streams)
         return self._G[rows if keep.all() else rows[keep]]
 
-    def _solved_sigma_points(self, sig: np.ndarray, in_contact: bool) -> np.ndarray:
-        """Rows of ``sig`` whose prediction needs a chain solve (the mean is row 0).
+    def _solved_sigma_points(self, sig: np.ndarray, in_contact: bool) -> np.ndarray | None:
+        """Rows of ``sig`` whose prediction needs a chain solve (the mean is row 0; None: all).
 
         Without contact the model does not look at the force or ``s_c`` (the process model
         holds them apart, with no correlation to ``eta``), so a sigma point that differs from
@@ -545,17 +544,11 @@ class OnlineEstimator:
         every one).
         """
         if in_contact or not self.skip_inert_sigma_points:
-            return self._all_rows(len(sig))
+            return None
         d = sig[:, self.layout.eta] - sig[0, self.layout.eta]
         moved = np.any(d != 0.0, axis=1)
         moved[0] = True
-        return np.flatnonzero(moved)
-
-    def _all_rows(self, n: int) -> np.ndarray:
-        rows = self._rows_cache.get(n)
-        if rows is None:
-            rows = self._rows_cache[n] = np.arange(n)
-        return rows
+        return None if moved.all() else np.flatnonzero(moved)
 
     def _noises(self, streams, n_ft, n_enc, batch, T):
         """The update's noise ``R`` and the one the NIS monitor tests against (``nis_reference``)."""
@@ -574,17 +567,18 @@ class OnlineEstimator:
             sig = self.core.sigma_points()
             ns = len(sig)
             solve = self._solved_sigma_points(sig, on)  # without contact F and s_c do not act
-            nsol = len(solve)
+            Xs = sig if solve is None else sig[solve]
+            nsol = len(Xs)
             if refresh:  # the sigma points, and the mean with each tension nudged, in one solve
-                X = np.vstack([sig[solve], np.repeat(sig[:1], nc, axis=0)])
+                X = np.vstack([Xs, np.repeat(sig[:1], nc, axis=0)])
                 Tb = np.vstack([np.repeat(T[None], nsol, axis=0), T + np.eye(nc) * self._dT])
             else:
-                X, Tb = sig[solve], T
+                X, Tb = Xs, T
             w = self._warm
             if w is not None and len(w) != len(X):
                 w = w[0]  # a batch of another size: start every row from its mean's solution
             Zall, batch = m.predict(X, Tb, streams, on, w)
-            if nsol == ns:
+            if solve is None:
                 Z = Zall[:ns]
             else:  # a sigma point that differs from the mean only where the model does not look
                 Z = np.repeat(Zall[:1], ns, axis=0)
