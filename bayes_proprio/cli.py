@@ -283,12 +283,15 @@ def _cmd_smooth(args: argparse.Namespace) -> int:
     from .smoothing import smooth_session
 
     settings = dict(rate_hz=args.rate, lag_s=args.lag, method=args.method, use_torques=not args.no_torques,
-                    side=args.side)
+                    side=args.side, tip_test_z=None if args.no_tip_test else args.tip_test_z)
     res = smooth_session(args.session, name=args.name, design=resolve_design(args.design) if args.design else None,
                          overwrite=True, **settings)
     ok = bool(np.all(res.converged))
+    tips = res.diagnostics.get("tip_contacts", [])
     print(f"smoothed {len(res.t)} keyframes at {args.rate:g} Hz ({args.method}, lag {args.lag:g} s); "
-          f"status {res.status}; written to {args.session}:/estimates/{args.name}")
+          f"{len(res.diagnostics.get('segments', []))} contact segment(s), {len(tips)} placed at the tip"
+          + "".join(f" [{c['t_on']:.2f}-{c['t_off']:.2f} s, d = {c['d']:.2f}]" for c in tips)
+          + f"; status {res.status}; written to {args.session}:/estimates/{args.name}")
     return EXIT_OK if ok else EXIT_FAILED
 
 
@@ -434,6 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="isam2 (IncrementalFixedLagSmoother, default), batch-fixed-lag, or full (batch LM)")
     so.add_argument("--no-torques", action="store_true", help="ignore the F/T torque channels")
     so.add_argument("--side", type=float, choices=(-1.0, 1.0), default=-1.0, help="contact surface side")
+    so.add_argument("--tip-test-z", type=float, default=1.96,
+                    help="place a contact at the tip when the tip lies inside its z-sigma interval (default 1.96)")
+    so.add_argument("--no-tip-test", action="store_true", help="never place a contact at the tip")
     so.add_argument("--name", default="smoother", help="estimates group name (default smoother)")
     so.add_argument("--design", default=None, help="override the session's design (preset or TOML)")
     so.set_defaults(func=_cmd_smooth)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from bayes_proprio.cli import main
@@ -126,10 +127,16 @@ def test_smooth_and_bench_smoother(tmp_path, capsys):
     path = tmp_path / "s.h5"
     assert main(["simulate", "tip_load", "--duration", "1.0", "--out", str(path)]) == 0
     assert main(["smooth", str(path), "--side", "1"]) == 0
-    assert "keyframes" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "keyframes" in out and "1 contact segment(s), 1 placed at the tip" in out
     from bayes_proprio.session import read_estimates
     e = read_estimates(path, "smoother")
     assert len(e.t) == 100 and e.cov.shape[1:] == (6, 6)
+    assert e.extra["at_tip"].any() and np.all(e.mean[e.extra["at_tip"], 3] == 21.9)
+    assert main(["smooth", str(path), "--side", "1", "--no-tip-test"]) == 0
+    assert "0 placed at the tip" in capsys.readouterr().out
+    assert not read_estimates(path, "smoother").extra["at_tip"].any()
+    assert main(["smooth", str(path), "--tip-test-z", "-1"]) == 2 and "tip_test_z" in capsys.readouterr().err
     assert main(["smooth", str(tmp_path / "missing.h5")]) == 2
     assert main(["report", str(path), "--out", str(tmp_path / "rep")]) == 0
     assert (tmp_path / "rep" / "report.html").exists() and "report:" in capsys.readouterr().out
