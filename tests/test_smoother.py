@@ -480,5 +480,9 @@ def test_a_tip_load_is_smoothed_at_the_tip_and_flagged(ncr, ncr_model, smoothed)
     np.testing.assert_array_equal(on.cov, off.cov)  # the covariance is the marginal's
     assert len(on.diagnostics["tip_contacts"]) == 1 and on.diagnostics["tip_contacts"][0]["d"] < 1.96
     assert all("tip-contact" in e.updates for e, k in zip(on.estimates(), c) if k)
-    # the body contact at 13 mm stays where the data put it
+    # the body contact at 13 mm stays where the data put it, and so does one 1.9 mm from the tip
     assert smoothed.at_tip.sum() == 0 and smoothed.diagnostics["tip_contacts"] == []
+    near, _ = stream(ncr, duration=2.0, contacts=[(np.array([-0.1, 0.0, 0.0]), 20.0, -1.0)], onset=1.0, ramp=0.8,
+                     seed=5)
+    res = SessionSmoother(ncr, chain=ncr_model).run(near)
+    assert res.at_tip.sum() == 0 and abs(np.mean(res.mean[res.in_contact, 3]) - 20.0) < 0.1

@@ -206,7 +206,12 @@ def tip_contact_segments(mean: np.ndarray, cov: np.ndarray, in_contact: np.ndarr
 
     and the tip hypothesis is kept when ``d < z`` (the tip lies inside the segment's
     ``z``-interval: at 1.96 the 95 % one).  A body contact a few standard deviations from the
-    tip is never moved.
+    tip is never moved; one closer is, which is the price: the threshold is a prior on tip
+    contacts.  Against a body contact uniform over ``[0, L]`` the Bayes factor of the tip is
+    about ``L / (sqrt(2 pi) sigma) exp(-d^2 / 2)``, so with even prior odds and
+    ``sigma = 0.63`` mm the tip is the more probable hypothesis up to ``d = 2.3``.  The caller
+    passes ``cov`` without heuristic floors: the data's marginal and the design's consider
+    term.
 
     Parameters
     ----------
@@ -519,10 +524,11 @@ class SessionSmoother:
         if self.consider_design:
             extra, consider_failures = self._design_consider(plan, mean, lins)
             cov = cov + extra
-        cov = floor_s_c_std(cov, on, self.layout.s_c, self.s_c_std_floor)
-        at_tip = np.zeros(len(items), bool)
+        # the tip test against what the data and the design's error allow (the floor is neither)
         tips = [] if self.tip_test_z is None else \
             tip_contact_segments(mean, cov, on, self.layout.s_c, self.layout.length, self.tip_test_z)
+        cov = floor_s_c_std(cov, on, self.layout.s_c, self.s_c_std_floor)
+        at_tip = np.zeros(len(items), bool)
         for a, b, _ in tips:
             mean[a:b, self.layout.s_c] = self.layout.length
             at_tip[a:b] = True
