@@ -299,8 +299,7 @@ class OnlineEstimator:
         # the estimate's sensitivity to the design's error, for the reported covariance (consider.py)
         self.consider = DesignConsider(self.chain, dim) if consider_design else None
         self._parameter_cov = DesignConsider.parameter_covariance(self.model)
-        self._G: np.ndarray | None = None  # dz/dp for all blocks (DesignConsider.measurement_jacobian)
-        self._G_on = False
+        self._G: np.ndarray | None = None  # dz/dp for all blocks in contact (DesignConsider.measurement_jacobian)
         self.consider_every = 50
         self.skip_inert_sigma_points = bool(skip_inert_sigma_points)
 
@@ -508,6 +507,7 @@ class OnlineEstimator:
         x[lay.s_c] = b.s_c
         if self.consider is not None:  # tracked in contact only: each contact starts without a bias
             self.consider.reset(slice(None))
+            self._G = None  # and its own sensitivity, not the last contact's
         P = self.core.P.copy()
         idx = [0, 1, 2, lay.s_c]
         P[idx, :] = 0.0
@@ -522,15 +522,16 @@ class OnlineEstimator:
         return wc
 
     def _consider_rows(self, x_prior, T, streams, keep, nominal) -> np.ndarray | None:
-        """This update's rows of ``G = dz/dp`` (None if it cannot be had); ``G`` for every block at
-        the prior mean, refreshed every ``consider_every`` updates (it varies slowly)."""
-        if self._G is None or self._G_on != self.in_contact or self.counters.updates % self.consider_every == 0:
-            G = self.consider.measurement_jacobian(self.layout.clip(x_prior), T, self.model.streams(), self.in_contact,
+        """This update's rows of ``G = dz/dp`` in contact (None if it cannot be had); ``G`` for
+        every block at the prior mean, computed at the contact's first update and refreshed every
+        ``consider_every`` updates (it varies slowly)."""
+        if self._G is None or self.counters.updates % self.consider_every == 0:
+            G = self.consider.measurement_jacobian(self.layout.clip(x_prior), T, self.model.streams(), True,
                                                    self.model.side, nominal)
             if G is not None:
-                self._G, self._G_on = G, self.in_contact
-            elif self._G is None or self._G_on != self.in_contact:
-                return None  # a perturbed solve failed and no sensitivity of this kind yet
+                self._G = G
+            elif self._G is None:
+                return None  # a perturbed solve failed and this contact has no sensitivity yet
         rows = self.model.block_rows(streams)
         return self._G[rows if keep.all() else rows[keep]]
 
