@@ -396,7 +396,7 @@ def _run_baseline(design: RobotDesign, samples: list[Sample], use_torques: bool,
     from .filters.baseline import Algorithm1
     from .measurement import MeasurementModel
     from .mechanics.chain import ChainModel
-    from .regime import RegimeDetector
+    from .regime import RegimeDetector, model_tensions
 
     mm = MeasurementModel(ChainModel(design), use_torques=True, side=side, noise=noise)
     alg = Algorithm1(mm, use_torques=use_torques)
@@ -422,7 +422,7 @@ def _run_baseline(design: RobotDesign, samples: list[Sample], use_torques: bool,
             pinned = reg.current().pinned_eta()
             last_eta = np.where(np.isnan(pinned), last_eta, pinned)
             eta = last_eta.copy()
-            e = alg.estimate(np.maximum(T, 0), decouple(design, W / nW, T), D, eta)
+            e = alg.estimate(model_tensions(T, reg.slack), decouple(design, W / nW, T), D, eta)
             W[:], nW = 0.0, 0
             mean = np.concatenate([e.force, [e.s_c if e.in_contact else 0.0], eta])
             rows.append((s.t, mean, e.in_contact, e.solution.tip_position()))

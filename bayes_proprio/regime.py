@@ -19,7 +19,29 @@ import numpy as np
 
 from .errors import ShapeError
 
-__all__ = ["CableRegime", "ContactMode", "Regime", "RegimeDetector"]
+__all__ = ["CableRegime", "ContactMode", "Regime", "RegimeDetector", "model_tensions"]
+
+
+def model_tensions(measured: np.ndarray, slack_tension_n: float) -> np.ndarray:
+    """The tensions [N] the mechanics model takes as input: as measured, but exactly 0 where a
+    cable is slack (measured at or below ``slack_tension_n``).
+
+    A slack cable's measurement is noise about zero.  Clipped at zero it would feed the model
+    a pull of ``sigma / sqrt(2 pi)`` on average (8 mN for the 0.02 N of the tension sensor), which
+    bends the backbone and biases the taut cables' predicted displacements: on a synthetic push
+    at 13 mm with the exact design and no model error in the noise model, the filter's ``s_c``
+    came out 0.1-0.16 mm short (53 um with the tension noise matched, tests/test_consistency.py).
+    Above the threshold (2.5 sigma of the sensor) a slack cable's noise still enters one sample
+    in 160.
+    The decoupling does not use these: it takes the tensions as measured, which is unbiased.
+
+    Parameters
+    ----------
+    measured : ndarray (..., n_cab)  measured tensions [N] (a sample or a block mean)
+    slack_tension_n : float  the slack threshold [N] (:class:`RegimeDetector`)
+    """
+    T = np.asarray(measured, float)
+    return np.where(T > slack_tension_n, T, 0.0)
 
 
 class CableRegime(enum.IntEnum):

@@ -12,8 +12,13 @@ from bayes_proprio.samples import Sample, Stream
 
 
 def stream(design, duration=3.0, pull=1.5, contacts=(), onset=1.5, ramp=1.0, seed=0, noise=True,
-           antagonist=-0.9, hold_after=None):
-    """contacts: list of (force (3,), s_c, side).  Cable pulled 0 -> pull over ``ramp`` s, then held."""
+           antagonist=-0.9, hold_after=None, walk=None):
+    """contacts: list of (force (3,), s_c, side).  Cable pulled 0 -> pull over ``ramp`` s, then held.
+
+    walk: optional ``(sigma_force (3,) [N/sqrt(s)], sigma_s_c [mm/sqrt(s)])``: from the onset on,
+    the first contact's force and location walk as the filter's process model says (Brownian at
+    the truth's 200 Hz, seeded by ``seed``).
+    """
     rng = np.random.default_rng(seed)
     truth = ChainModel(design)
     ts = np.arange(0.0, duration, 1 / 200)
@@ -28,6 +33,13 @@ def stream(design, duration=3.0, pull=1.5, contacts=(), onset=1.5, ramp=1.0, see
         F[:, k] = f
         S[:, k] = s
         side[:, k] = sd
+    if walk is not None and contacts:
+        dt = ts[1] - ts[0]
+        steps = rng.normal(0.0, 1.0, (len(ts), 4)) * np.sqrt(dt) * np.r_[np.broadcast_to(walk[0], (3,)), walk[1]]
+        steps[:np.argmax(on) + 1] = 0.0
+        path = np.cumsum(steps, axis=0)
+        F[:, 0] += path[:, :3]
+        S[:, 0] += path[:, 3]
     inc = np.repeat(on[:, None], K, axis=1) if contacts else np.zeros((len(ts), 1), bool)
     b = truth.solve_displacement_batch(D, F, S, in_contact=inc, side=side)
     if not b.converged.all():

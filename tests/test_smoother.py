@@ -276,8 +276,9 @@ def test_shape_bounds_agree_between_propagation_methods(smoother, smoothed, sess
     r = smoothed
     idx = np.r_[40:45, 200:205]  # free bending and in contact
     kf = smoother.keyframes(session[0])
-    T = kf.tensions[idx]
-    SigT = (smoother.model.noise_model.tension_std**2 / kf.n_tension[idx])[:, None, None] * np.eye(2)
+    T = kf.model_tensions[idx]  # as the smoother: a slack cable's input is 0, and noiseless
+    SigT = (smoother.model.noise_model.tension_std**2 / kf.n_tension[idx])[:, None, None] * np.eye(2) \
+        * (T > 0.0)[:, None, :]
     out = {m: propagate_shape(smoother.model, r.mean[idx], r.cov[idx], T, r.in_contact[idx], m, tension_cov=SigT)
            for m in ("linear", "unscented")}
     tip_sd = {m: np.sqrt(np.diagonal(o.tip_cov, axis1=1, axis2=2))[:, [0, 2]] for m, o in out.items()}

@@ -52,7 +52,7 @@ from ..design import RobotDesign
 from ..estimates import Estimate
 from ..measurement import MeasurementModel, NoiseModel
 from ..mechanics.chain import ChainModel
-from ..regime import Regime, RegimeDetector
+from ..regime import Regime, RegimeDetector, model_tensions
 from ..samples import Sample, SampleFlag, Stream
 from .baseline import Algorithm1
 from .consider import DesignConsider
@@ -359,7 +359,7 @@ class OnlineEstimator:
     def _update(self, t: float) -> Estimate | None:
         if self._last_disp is None:
             return None
-        T = np.maximum(self._tension, 0.0)  # the model's input (a cable cannot push)
+        T = model_tensions(self._tension, self.regime.slack)  # the model's input: a slack cable is 0
         w_raw, n_ft = self._wrench.take()
         # decoupled with the tensions as measured: clipping a slack cable's noise would bias F_z
         wc = decouple(self.design, w_raw, self._tension, self.bias) if n_ft else w_raw
@@ -554,7 +554,9 @@ class OnlineEstimator:
     def _noises(self, streams, n_ft, n_enc, batch, T):
         """The update's noise ``R`` and the one the NIS monitor tests against (``nis_reference``)."""
         sensor = self.nis_reference == "sensor"
-        return self.model.noise(streams, n_ft, n_enc, self._sens, batch.displacements[0], T, self.core.x[:3],
+        # a slack cable's input is 0 whatever its sensor reads: its noise does not enter the model
+        sens = self._sens if self._sens is None or T.all() else self._sens * (T > 0.0)
+        return self.model.noise(streams, n_ft, n_enc, sens, batch.displacements[0], T, self.core.x[:3],
                                 self._model_scale, also_white=not sensor, also_sensor=sensor)
 
     def _measurement_update(self, z, T, streams, n_ft, n_enc, keep) -> tuple[bool, np.ndarray]:

@@ -230,6 +230,7 @@ def plan_graph(kf: Keyframes, model: MeasurementModel, process: RegimeRandomWalk
     eff = False
     refused = evals = 0
     last_disp = None
+    T_in = kf.model_tensions  # the model's input: slack cables at 0
     for k in range(K):
         regime = kf.regimes[k]
         dt = float(kf.t[k] - kf.t[k - 1]) if k else 0.0
@@ -239,7 +240,7 @@ def plan_graph(kf: Keyframes, model: MeasurementModel, process: RegimeRandomWalk
         onset_prior = None
         if kf.in_contact[k] and not eff and kf.n_ft[k] and last_disp is not None:
             guess = propagate_guess(x, regime, dt, False, None, process)
-            b = baseline.estimate(kf.tensions[k], kf.wrench[k], last_disp, eta=guess[lay.eta])
+            b = baseline.estimate(T_in[k], kf.wrench[k], last_disp, eta=guess[lay.eta])
             evals += b.evaluations
             if b.in_contact and np.isfinite(b.s_c):
                 onset = True
@@ -266,31 +267,32 @@ def plan_graph(kf: Keyframes, model: MeasurementModel, process: RegimeRandomWalk
         rows = np.ones(len(z), bool)
         if kf.n_encoder[k]:
             # a slack cable's displacement is the commanded pay-out, not the shape (as online)
-            rows[:nc] = kf.tensions[k] > kf.slack_tension_n
+            rows[:nc] = T_in[k] > 0.0
         if not rows.any():
             streams, z, rows = [], np.zeros(0), rows[:0]
         released = slide_starts(kf.regimes[k - 1] if k else None, regime)
         items.append(KeyframePlan(k, float(kf.t[k]), dt, x.copy(), tuple(streams), z[rows], np.zeros((0, 0)),
-                                  kf.tensions[k].copy(), in_k, onset, link, regime, onset_prior, rows=rows,
+                                  T_in[k].copy(), in_k, onset, link, regime, onset_prior, rows=rows,
                                   released=released if released.any() else None))
     # one batched solve at every guess, with each tension nudged: sensitivities and warm starts
     Xs = np.repeat(np.array([it.x_init for it in items]), nc + 1, axis=0)
-    Ts = np.repeat(kf.tensions, nc + 1, axis=0) + np.tile(np.vstack([np.zeros(nc), np.eye(nc) * tension_step]), (K, 1))
+    Ts = np.repeat(T_in, nc + 1, axis=0) + np.tile(np.vstack([np.zeros(nc), np.eye(nc) * tension_step]), (K, 1))
     on = np.repeat([it.in_contact for it in items], nc + 1)
-    batch = model.solve(Xs, np.maximum(Ts, 0.0), on)
+    batch = model.solve(Xs, Ts, on)
     D = batch.displacements.reshape(K, nc + 1, nc)
     conv = batch.converged.reshape(K, nc + 1).all(axis=1)
     fails = 0
     for k, it in enumerate(items):
         sens = None
         if conv[k]:
-            sens = (D[k, 1:] - D[k, 0]).T / tension_step
+            # a slack cable's input is 0 whatever its sensor reads: its noise does not enter the model
+            sens = (D[k, 1:] - D[k, 0]).T / tension_step * (T_in[k] > 0.0)
             it.warm = batch[k * (nc + 1)]
         else:
             fails += 1
         if it.streams:
             R = keyframe_noise(model, it.streams, int(kf.n_ft[k]), int(kf.n_encoder[k]), int(kf.n_tension[k]), sens,
-                               displacement=D[k, 0] if conv[k] else None, tensions=kf.tensions[k],
+                               displacement=D[k, 0] if conv[k] else None, tensions=T_in[k],
                                force=it.x_init[lay.force], model_scale=model_scale)
             it.R = R[np.ix_(it.rows, it.rows)]
     notes = []

@@ -46,7 +46,7 @@ from ..decoupling import cable_jacobian
 from ..design import RobotDesign
 from ..errors import InputError, ShapeError
 from ..measurement import MeasurementModel
-from ..regime import Regime, RegimeDetector
+from ..regime import Regime, RegimeDetector, model_tensions
 from ..samples import Sample, SampleFlag, Stream
 
 __all__ = ["Keyframes", "StreamArrays", "build_keyframes", "keyframe_noise", "segment_contacts", "stream_arrays"]
@@ -180,6 +180,13 @@ class Keyframes:
         """(K,) bool: first keyframe of each contact segment."""
         on = self.in_contact
         return on & ~np.concatenate([[False], on[:-1]])
+
+    @property
+    def model_tensions(self) -> np.ndarray:
+        """(K, n_cab) the model's input tensions [N]: the block means, 0 where a cable is slack
+        (:func:`~bayes_proprio.regime.model_tensions`; ``tensions`` stay as measured for the
+        decoupling and the calibration)."""
+        return model_tensions(self.tensions, self.slack_tension_n)
 
 
 def segment_contacts(t_tension: np.ndarray, t_wrench: np.ndarray, contact_force: np.ndarray, force_cov1: np.ndarray,

@@ -518,7 +518,7 @@ class SessionSmoother:
         warm_q = np.array([(lin.warm.q if lin is not None and lin.warm is not None else
                             (it.warm.q if it.warm is not None else np.zeros((self.chain.n_elements, 3))))
                            for it, lin in zip(items, lins)])
-        T = plan.keyframes.tensions
+        T = plan.keyframes.model_tensions
         on = np.array([it.in_contact for it in items])
         consider_failures = 0
         if self.consider_design:
@@ -533,7 +533,9 @@ class SessionSmoother:
             mean[a:b, self.layout.s_c] = self.layout.length
             at_tip[a:b] = True
         nT = np.maximum(plan.keyframes.n_tension, 1)
-        SigT = (self.model.noise_model.tension_std**2 / nT)[:, None, None] * np.eye(self.layout.n_cables)
+        # a slack cable's input is exactly 0: its sensor noise does not move the shape
+        SigT = (self.model.noise_model.tension_std**2 / nT)[:, None, None] * np.eye(self.layout.n_cables) \
+            * (T > 0.0)[:, None, :]
         shape = propagate_shape(self.model, mean, cov, T, on, self.shape_method, warm_q, linearizations=lins,
                                 tension_cov=SigT, max_offset=2.0 * self.relinearize_threshold)
         t3 = time.perf_counter()
@@ -592,7 +594,7 @@ class SessionSmoother:
             return out, 0
         every = self.model.streams()
         X = lay.clip(mean[idx])
-        T = np.maximum(plan.keyframes.tensions[idx], 0.0)
+        T = plan.keyframes.model_tensions[idx]
         on = np.ones(len(idx), bool)
         nominal = self.model.solve(X, T, on)
         consider = DesignConsider(self.chain, lay.dim)
