@@ -90,14 +90,17 @@ def test_bad_samples_are_counted_and_skipped(ncr):
     assert all(np.all(np.isfinite(e.mean)) for e in out)
 
 
-def test_nis_monitor_flags_two_contacts_but_not_one(ncr):
-    """On an exactly known design, against the sensors' noise (nis_reference="sensor")."""
+@pytest.mark.parametrize("kind", ["ekf", "ukf"])
+def test_nis_monitor_flags_two_contacts_but_not_one(ncr, kind):
+    """On an exactly known design, against the sensors' noise (nis_reference="sensor"): the
+    windowed NIS per dof of one contact is 0.45 (EKF) and 2.8 (UKF: its innovation is against
+    the sigma points' mean, which carries the prior's spread), of two 6.2 and 15.7."""
     one, _ = stream(ncr, duration=3.0, contacts=[(np.array([-0.3, 0, 0]), 13.0, -1.0)], onset=1.0, seed=4)
     two, _ = stream(ncr, duration=3.0, contacts=[(np.array([-0.15, 0, 0]), 6.0, -1.0),
                                                  (np.array([-0.15, 0, 0]), 20.0, -1.0)], onset=1.0, seed=4)
     flags = {}
     for name, s in (("one", one), ("two", two)):
-        est = OnlineEstimator(ncr, kind="ekf", side=-1.0, nis_window=400, nis_reference="sensor")
+        est = OnlineEstimator(ncr, kind=kind, side=-1.0, nis_window=400, nis_reference="sensor")
         out = list(est.run(s))
         flags[name] = np.mean(["nis-mismatch" in e.status for e in out if e.t > 2.5])
     assert flags["one"] < 0.05 and flags["two"] > 0.5, flags
@@ -171,6 +174,9 @@ def test_nis_monitor_bounds():
     assert not mon.mismatch
     for _ in range(50):
         mon.add(float(3 * rng.chisquare(8)), 8)
+    assert not mon.mismatch  # below the default ratio (4) per dof
+    for _ in range(50):
+        mon.add(float(5 * rng.chisquare(8)), 8)
     assert mon.mismatch
     lo, hi = mon.bounds(8)
     assert lo < 8 < hi

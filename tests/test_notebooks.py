@@ -172,6 +172,8 @@ def test_e_multiple_contacts(kernel_env):
         two, one = tab[f"two / {twin}"]["two_contacts"], tab[f"single / {twin}"]["two_contacts"]
         assert two["nis_per_dof"] > 1.5 * one["nis_per_dof"], (twin, two, one)  # the second contact shows
         assert two["mismatch_frac"] > 0.5, (twin, two)
+        for window in ("one_contact", "two_contacts"):  # and a single contact is not flagged
+            assert tab[f"single / {twin}"][window]["mismatch_frac"] < 0.2, (twin, window)
         # before the second contact the two runs are the same run
         assert tab[f"two / {twin}"]["one_contact"] == tab[f"single / {twin}"]["one_contact"]
     for per in tab.values():

@@ -97,11 +97,18 @@ class NISMonitor:
     freedom if the model explains the data; above its ``1 - alpha`` quantile the monitor flags a
     mismatch (e.g. two contacts seen by a single-contact model).  Over hundreds of updates that
     test alone rejects any model a few percent imperfect, so the windowed mean must also exceed
-    ``ratio`` times the degrees of freedom (default 2: a correctly modelled single contact runs
-    at about 0.45 per degree of freedom, two contacts at 2.9; :func:`reference_nis`).
+    ``ratio`` times the degrees of freedom.  Default 4, from the windowed NIS per degree of
+    freedom measured (UKF, 400 updates, :func:`reference_nis` against the sensors): a single
+    contact runs at a median of 0.5-0.8 on the twin's scenarios and reaches 2.5 on a weight held
+    while the cable sticks (the twin's friction is not the model's ``eta``; without friction
+    0.5), 3.5 at a reciprocating reset's reversals and 8.8 at the direction changes of
+    ``active_contact``; two contacts run at 5-6 (``two_contacts``, notebook (e)) and 6-16 on a
+    synthetic pair.  (The threshold was 2 while the slack cable's tension noise still entered
+    the displacements' noise; that term, wrong once its input is 0, had kept single contacts
+    below 1.6.)
     """
 
-    def __init__(self, window: int = 200, alpha: float = 1e-3, ratio: float = 2.0):
+    def __init__(self, window: int = 200, alpha: float = 1e-3, ratio: float = 4.0):
         self.window = int(window)
         self.alpha = float(alpha)
         self.ratio = float(ratio)
@@ -213,9 +220,8 @@ class OnlineEstimator:
         force: the sensors alone (``"sensor"``, the default), or the sensors plus the model's
         error counted once (``"model"``: quiet against any design error, and against a second
         contact too).  Measured against the twin (design 1-3 % off, offsets calibrated):
-        ``"sensor"`` flags 61 % of the two-contact scenario's estimates and 0-14 % of the single
-        contacts' (at reversals and direction changes of the force); ``"model"`` flags 0 % and
-        0-4 %.
+        ``"sensor"`` flags 56 % of the two-contact scenario's estimates and 0-9 % of the single
+        contacts' (at the direction changes of ``active_contact``); ``"model"`` flags none.
     s_c_std_floor : float
         Lower bound of the ``s_c`` standard deviation while in contact [mm] (0: none; default 0.4,
         the spread of s_c errors this estimator shows against a twin whose design is a few percent
