@@ -20,14 +20,15 @@
 # (`bayes_proprio.filters.online.NISMonitor`) sums the NIS of the last 400 updates - the
 # innovation against the sensors' noise, the prior's spread of the force and the design's
 # constant error (`bayes_proprio.filters.online.reference_nis`) - and flags `nis-mismatch` in
-# `Estimate.status` when the sum exceeds its chi-square 0.999 quantile and twice its degrees of
-# freedom.
+# `Estimate.status` when the sum exceeds its chi-square 0.999 quantile and 1.5 times its degrees
+# of freedom.
 #
-# `two_contacts`: 20 g at s_c = 16 mm from 1 s, plus 10 g at 8 mm from 3 s (shortened to 4.5 s),
+# `two_contacts`: 20 g at s_c = 16 mm from 1 s, plus 10 g at 8 mm from 3 s (shortened to 5 s),
 # against the same run with the second weight removed (a single contact).  Each on two twins:
 # the shipped one (design 1-2 % off the estimator's, 6 BCM elements per flexure) and an exact
 # one (the estimator's own design, 2 elements, all factors 1).  Scored windows: one contact
-# [1.5, 3.0] s, two contacts [3.5, 4.5] s.
+# [1.5, 3.0] s, two contacts [4.0, 5.0] s (the windowed statistic takes about a second after the
+# second weight to settle).
 
 # %%
 import json
@@ -45,8 +46,8 @@ from bayes_proprio.montecarlo import RunSpec, run_batch
 from bayes_proprio.twin import load_scenario
 
 WORKERS = 2
-DURATION = 4.0
-WINDOWS = {"one_contact": (1.5, 3.0), "two_contacts": (3.5, DURATION)}
+DURATION = 5.0
+WINDOWS = {"one_contact": (1.5, 3.0), "two_contacts": (4.0, DURATION)}
 T_START = time.perf_counter()
 
 two = load_scenario("two_contacts")

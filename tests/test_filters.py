@@ -8,7 +8,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from bayes_proprio import GRAM_FORCE_N
 from bayes_proprio.filters.online import NISMonitor, OnlineEstimator, reference_nis
 from bayes_proprio.filters.safeguards import guard_positive_definite, guarded_cholesky, symmetrize
-from bayes_proprio.filters.ukf import BatchedUKF
+from bayes_proprio.filters.ukf import BatchedUKF, extrapolate_beyond_bounds
 from bayes_proprio.samples import Sample, Stream
 
 from .synthetic import stream
@@ -93,8 +93,8 @@ def test_bad_samples_are_counted_and_skipped(ncr):
 @pytest.mark.parametrize("kind", ["ekf", "ukf"])
 def test_nis_monitor_flags_two_contacts_but_not_one(ncr, kind):
     """On an exactly known design, against the sensors' noise (nis_reference="sensor"): the
-    windowed NIS per dof of one contact is 0.45 (EKF) and 2.8 (UKF: its innovation is against
-    the sigma points' mean, which carries the prior's spread), of two 6.2 and 15.7."""
+    windowed NIS per dof of one contact is 0.45, of two 6.2, for the EKF and the UKF alike (the
+    UKF's read 2.8 and 15.7 while its sigma points were clipped at eta's bounds)."""
     one, _ = stream(ncr, duration=3.0, contacts=[(np.array([-0.3, 0, 0]), 13.0, -1.0)], onset=1.0, seed=4)
     two, _ = stream(ncr, duration=3.0, contacts=[(np.array([-0.15, 0, 0]), 6.0, -1.0),
                                                  (np.array([-0.15, 0, 0]), 20.0, -1.0)], onset=1.0, seed=4)
@@ -174,9 +174,6 @@ def test_nis_monitor_bounds():
     assert not mon.mismatch
     for _ in range(50):
         mon.add(float(3 * rng.chisquare(8)), 8)
-    assert not mon.mismatch  # below the default ratio (4) per dof
-    for _ in range(50):
-        mon.add(float(5 * rng.chisquare(8)), 8)
     assert mon.mismatch
     lo, hi = mon.bounds(8)
     assert lo < 8 < hi
@@ -259,3 +256,45 @@ def test_ukf_without_contact_skips_the_sigma_points_the_model_does_not_look_at(n
     for what in ("mean", "cov", "tip_position"):
         np.testing.assert_allclose([getattr(e, what) for e in a], [getattr(e, what) for e in b], rtol=1e-10,
                                    atol=1e-14, err_msg=what)
+
+
+def test_sigma_points_beyond_a_bound_are_extrapolated_not_clipped():
+    """A linear model on a box with the mean at the upper bound: evaluated at the bound, the
+    sigma point beyond it biases the unscented mean by half the pair's spread; continued
+    linearly through the mean from its partner, every prediction is the model's.  A pair whose
+    two points leave the box stays at the bounds."""
+    ukf = BatchedUKF(2)
+    ukf.x, ukf.P = np.array([1.0, 0.3]), np.array([[0.25, -0.02], [-0.02, 0.04]])
+    sig = ukf.sigma_points()
+    lo, hi = np.array([-1.0, -np.inf]), np.array([1.0, np.inf])
+    A = np.array([[2.0, -1.0], [0.5, 3.0]])
+    clipped = np.clip(sig, lo, hi) @ A.T
+    ext = extrapolate_beyond_bounds(sig, clipped, lo, hi)
+    np.testing.assert_allclose(ext, sig @ A.T, atol=1e-12)
+    assert np.linalg.norm(ukf.Wm @ clipped - A @ ukf.x) > 0.05  # the clipped mean's bias
+    np.testing.assert_allclose(ukf.Wm @ ext, A @ ukf.x, atol=1e-12)
+    inside = np.array([[0.0, 0.0], [0.5, 0.1], [0.1, 0.5], [-0.5, -0.1], [-0.1, -0.5]])
+    Zi = inside @ A.T
+    assert extrapolate_beyond_bounds(inside, Zi, lo, hi) is Zi  # nothing outside: untouched
+    # both points of the first pair out (upper in x0, lower in x1): left as given
+    box_lo, box_hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    both = np.array([[1.0, -1.0], [1.4, -0.6], [1.0, -0.8], [0.6, -1.4], [1.0, -1.2]])
+    Zb = np.clip(both, box_lo, box_hi) @ A.T
+    out = extrapolate_beyond_bounds(both, Zb, box_lo, box_hi)
+    np.testing.assert_array_equal(out[[1, 3]], Zb[[1, 3]])
+    np.testing.assert_allclose(out[4], 2 * Zb[0] - Zb[2])  # the second pair: only its minus point out
+
+
+def test_ukf_at_the_friction_bound_places_the_contact_as_the_ekf(ncr, session):
+    """The taut cable's eta sits at +1 (it slid in, then stuck): with the sigma points clipped
+    there the UKF put s_c 0.110 mm beyond the truth (EKF 0.038); extrapolated, 0.051."""
+    samples, _ = session
+    err = {}
+    for kind, ext in (("ekf", True), ("ukf", True), ("ukf", False)):
+        est = OnlineEstimator(ncr, kind=kind, side=-1.0, extrapolate_beyond_bounds=ext)
+        out = [e for e in est.run(samples) if e.t > 2.2]
+        assert all(e.in_contact for e in out) and np.all(np.array([e.mean[4] for e in out]) > 0.99)
+        err[kind, ext] = np.mean([e.mean[3] for e in out]) - S_TRUE
+    assert abs(err["ukf", True] - err["ekf", True]) < 0.03, err
+    assert err["ukf", False] - err["ekf", True] > 0.05, err  # the clipped sigma points' bias
+

@@ -59,7 +59,7 @@ from .consider import DesignConsider
 from .ekf import GuardedEKF
 from .offsets import OffsetSelfCalibration
 from .process import RegimeRandomWalk
-from .ukf import BatchedUKF
+from .ukf import BatchedUKF, extrapolate_beyond_bounds
 
 __all__ = ["NISMonitor", "OnlineEstimator", "reference_nis"]
 
@@ -97,18 +97,18 @@ class NISMonitor:
     freedom if the model explains the data; above its ``1 - alpha`` quantile the monitor flags a
     mismatch (e.g. two contacts seen by a single-contact model).  Over hundreds of updates that
     test alone rejects any model a few percent imperfect, so the windowed mean must also exceed
-    ``ratio`` times the degrees of freedom.  Default 4, from the windowed NIS per degree of
+    ``ratio`` times the degrees of freedom.  Default 1.5, from the windowed NIS per degree of
     freedom measured (UKF, 400 updates, :func:`reference_nis` against the sensors): a single
-    contact runs at a median of 0.5-0.8 on the twin's scenarios and reaches 2.5 on a weight held
-    while the cable sticks (the twin's friction is not the model's ``eta``; without friction
-    0.5), 3.5 at a reciprocating reset's reversals and 8.8 at the direction changes of
-    ``active_contact``; two contacts run at 5-6 (``two_contacts``, notebook (e)) and 6-16 on a
-    synthetic pair.  (The threshold was 2 while the slack cable's tension noise still entered
-    the displacements' noise; that term, wrong once its input is 0, had kept single contacts
-    below 1.6.)
+    contact runs at a median of 0.52-0.58 on the twin's scenarios and up to 2.2 at the
+    direction changes of ``active_contact``, 3.3 at a reciprocating reset's reversals and 22 where
+    ``force_3d``'s force turns out of the plane (the EKF likewise); two contacts run at 1.5-2.4
+    (``two_contacts``, notebook (e)) and 6.2 on a synthetic pair, against 0.45 for one.  The
+    threshold was 2 while the UKF's sigma points were clipped at ``eta``'s bounds, which biased
+    its innovation and raised the statistics up to sixfold (the synthetic single contact: 2.8;
+    :func:`~.ukf.extrapolate_beyond_bounds`).
     """
 
-    def __init__(self, window: int = 200, alpha: float = 1e-3, ratio: float = 4.0):
+    def __init__(self, window: int = 200, alpha: float = 1e-3, ratio: float = 1.5):
         self.window = int(window)
         self.alpha = float(alpha)
         self.ratio = float(ratio)
@@ -234,6 +234,10 @@ class OnlineEstimator:
         (:mod:`.consider`: the offsets, stiffness and cable modulus are off by a constant, which
         ``R``'s model error, counted once per correlation time, does not hold).  The filter's
         own mean and covariance are unchanged.
+    extrapolate_beyond_bounds : bool
+        UKF: predict a sigma point beyond the state's bounds (``eta`` at +-1, ``s_c`` at 0 or
+        ``L``) by linear extrapolation through the mean from its partner instead of at the bound,
+        which biased the unscented mean (:func:`~.ukf.extrapolate_beyond_bounds`).  False clips.
     skip_inert_sigma_points : bool
         UKF: without contact, solve the chain only at the sigma points that move ``eta`` (the
         model does not look at the force or ``s_c`` then; :meth:`_solved_sigma_points`); the
@@ -246,7 +250,7 @@ class OnlineEstimator:
                  nis_window: int = 400, symmetrize_cov: bool = True, pd_floor: float | None = 1e-12,
                  chain: ChainModel | None = None, s_c_std_floor: float = 0.4, nis_reference: str = "sensor",
                  self_calibrate_offsets: bool = True, consider_design: bool = True,
-                 skip_inert_sigma_points: bool = True):
+                 skip_inert_sigma_points: bool = True, extrapolate_beyond_bounds: bool = True):
         if nis_reference not in ("model", "sensor"):
             raise ValueError(f"nis_reference = {nis_reference!r}; use 'sensor' or 'model'")
         self.nis_reference = nis_reference
@@ -308,6 +312,12 @@ class OnlineEstimator:
         self._G: np.ndarray | None = None  # dz/dp for all blocks in contact (DesignConsider.measurement_jacobian)
         self.consider_every = 50
         self.skip_inert_sigma_points = bool(skip_inert_sigma_points)
+        self.extrapolate_beyond_bounds = bool(extrapolate_beyond_bounds)
+        # the friction states' box only: s_c's bound at the tip is a physical stop where a tip
+        # contact sits, and clipping its sigma points there keeps the estimate on it
+        lo, hi = np.full(dim, -np.inf), np.full(dim, np.inf)
+        lo[self.layout.eta], hi[self.layout.eta] = self.layout.lower()[self.layout.eta], self.layout.upper()[self.layout.eta]
+        self._lower, self._upper = lo, hi
 
     def summary(self) -> dict:
         """What the estimator did, JSON-serialisable: the counters and the cable offsets in use
@@ -594,6 +604,8 @@ class OnlineEstimator:
                 Z[solve] = Zall[:nsol]
             if not np.isfinite(Z).all():
                 return False, np.full(3, np.nan)
+            if self.extrapolate_beyond_bounds:
+                Z = extrapolate_beyond_bounds(sig, Z, self._lower, self._upper)
             if refresh:
                 self._sens = (batch.displacements[nsol:] - batch.displacements[0]).T / self._dT
             R, Rw = self._noises(streams, n_ft, n_enc, batch, T)

@@ -25,7 +25,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unsce
 
 from .safeguards import guarded_cholesky, symmetrize
 
-__all__ = ["BatchedUKF"]
+__all__ = ["BatchedUKF", "extrapolate_beyond_bounds"]
 
 
 class BatchedUKF(UnscentedKalmanFilter):
@@ -98,3 +98,45 @@ class BatchedUKF(UnscentedKalmanFilter):
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self._log_likelihood = self._likelihood = self._mahalanobis = None
         return True
+
+
+def extrapolate_beyond_bounds(sigmas: np.ndarray, Z: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    r"""Predictions ``Z`` (2n + 1, m) with those of out-of-bounds sigma points extrapolated linearly.
+
+    A model defined on a box (here ``eta`` in [-1, 1], ``s_c`` in [0, L]) evaluates a sigma point
+    beyond a bound at the bound.  Where the mean sits at the bound (a sliding cable's ``eta``
+    stays at +-1 after it sticks) the point ``x + U_k`` then predicts what the mean does while
+    ``x - U_k`` moves, and the unscented mean and the innovation are biased by half of their
+    difference: 25 um in a held contact's predicted displacement, against 8.7 um of noise,
+    which also raised the NIS monitor's statistic from 0.45 to 2.8 per dof against the EKF's
+    0.45 (tests/test_filters.py).  Through the mean and the partner inside the box, the
+    prediction is continued linearly,
+
+    .. math::  Z_{x + U_k} \leftarrow 2 Z_x - Z_{x - U_k}
+
+    (and the other way round), which is the first-order model beyond the bound; a pair whose
+    two points both leave the box is left at the bounds.  The sigma points are ordered as
+    filterpy's ``MerweScaledSigmaPoints``: ``x``, then ``x + U_k``, then ``x - U_k``.
+
+    Parameters
+    ----------
+    sigmas : ndarray (2n + 1, n)  sigma points
+    Z : ndarray (2n + 1, m)  their predictions, evaluated at the sigma points clipped to the box
+    lower, upper : ndarray (n,)  the box
+
+    Returns
+    -------
+    ndarray (2n + 1, m): a copy of ``Z`` if any prediction changed, else ``Z`` itself.
+    """
+    n = sigmas.shape[1]
+    out = np.any((sigmas < lower) | (sigmas > upper), axis=1)
+    if not out.any():
+        return Z
+    plus, minus = out[1:n + 1], out[n + 1:]
+    Z = Z.copy()
+    for k in np.flatnonzero(plus & ~minus):
+        Z[1 + k] = 2.0 * Z[0] - Z[1 + n + k]
+    for k in np.flatnonzero(minus & ~plus):
+        Z[1 + n + k] = 2.0 * Z[0] - Z[1 + k]
+    return Z
+
