@@ -14,7 +14,9 @@ compiled chain solve evaluates all ``2n + 1`` of them.  The update is the standa
 .. math::  K = P_{xz} S^{-1},\quad x \leftarrow x + K (z - \hat z),\quad P \leftarrow P - K S K^T,
 
 followed by the visible safeguards of :mod:`.safeguards` (``symmetrize``, ``pd_floor``).
-``nis = y^T S^{-1} y`` is kept for consistency monitoring.
+``nis = y^T S^{-1} y`` is kept for consistency monitoring.  A state on a box (the friction
+states) is handled by the caller: :func:`extrapolate_beyond_bounds` continues the predictions
+of sigma points beyond a bound linearly instead of evaluating them at the bound.
 """
 from __future__ import annotations
 
