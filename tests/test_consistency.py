@@ -56,8 +56,9 @@ def frictionless(ncr):
 @pytest.mark.parametrize("kind", ["ukf", "ekf"])
 def test_nees_is_one_per_dimension_where_the_models_hold(frictionless, kind):
     """Three runs of a walking push (2 s in contact each): the pooled NEES per dimension and each
-    component's z-RMS lie within 20 % of 1, and the 95 % intervals cover 92-98 %.  (Measured:
-    NEES 0.96, 1.07, 1.01 per run for the UKF.)  Before a slack cable's input tension was zeroed
+    component's z-RMS lie within 20-25 % of 1, and the 95 % intervals cover 92-98 %.  (Measured:
+    NEES 1.09, 1.03, 1.05 per run for the UKF, 1.10, 1.18, 1.04 for the EKF; z-RMS 0.96-1.21,
+    F_y's 1.10-1.11 in every run; 94.3 and 93.5 % inside.)  Before a slack cable's input tension was zeroed
     (the next test) the pooled NEES was 1.24 per dimension for both filters."""
     errs, covs = [], []
     for seed in range(3):
