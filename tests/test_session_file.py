@@ -230,7 +230,10 @@ def test_background_flush_commits_without_new_samples(tmp_path: Path, monkeypatc
     p = tmp_path / "s.h5"
     with SessionWriter(p, 2, DESIGN, "x", flush_interval_s=0.05) as w:
         w.append_block(Stream.WRENCH, np.arange(10.0), np.zeros((10, 6)))
-        assert w.committed_rows(Stream.WRENCH) == 0 and w.buffered_rows(Stream.WRENCH) == 10
+        # no row lost; whether the flush thread has already committed them is a race (on a loaded
+        # machine it ran between the append and the check), so only the sum is checked here
+        with w._lock:  # both counts from one moment
+            assert w.committed_rows(Stream.WRENCH) + w.buffered_rows(Stream.WRENCH) == 10
         deadline = time.monotonic() + 2.0
         while w.committed_rows(Stream.WRENCH) < 10 and time.monotonic() < deadline:
             time.sleep(0.01)

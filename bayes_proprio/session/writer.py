@@ -588,12 +588,15 @@ class SessionWriter:
 
     # -- status ----------------------------------------------------------------------------
     def committed_rows(self, stream: Stream | str) -> int:
-        """Rows of ``stream`` flushed and committed so far."""
-        return self._streams[S.stream_key(stream)].committed_rows
+        """Rows of ``stream`` flushed and committed so far (read under the writer's lock, so
+        never in the middle of the background flush)."""
+        with self._lock:
+            return self._streams[S.stream_key(stream)].committed_rows
 
     def buffered_rows(self, stream: Stream | str) -> int:
-        """Rows of ``stream`` waiting in memory for the next flush."""
-        return self._streams[S.stream_key(stream)].buf.n
+        """Rows of ``stream`` waiting in memory for the next flush (under the writer's lock)."""
+        with self._lock:
+            return self._streams[S.stream_key(stream)].buf.n
 
     @property
     def closed(self) -> bool:
