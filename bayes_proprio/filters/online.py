@@ -220,8 +220,9 @@ class OnlineEstimator:
         force: the sensors alone (``"sensor"``, the default), or the sensors plus the model's
         error counted once (``"model"``: quiet against any design error, and against a second
         contact too).  Measured against the twin (design 1-3 % off, offsets calibrated):
-        ``"sensor"`` flags 56 % of the two-contact scenario's estimates and 0-9 % of the single
-        contacts' (at the direction changes of ``active_contact``); ``"model"`` flags none.
+        ``"sensor"`` flags 60 % of the two-contact scenario's estimates and 0-15 % of the single
+        contacts' (``force_3d``'s turns out of the plane, ``active_contact``'s direction
+        changes); ``"model"`` flags 0 % and 0-7 % (``force_3d``).
     s_c_std_floor : float
         Lower bound of the ``s_c`` standard deviation while in contact [mm] (0: none; default 0.4,
         the spread of s_c errors this estimator shows against a twin whose design is a few percent
@@ -235,9 +236,10 @@ class OnlineEstimator:
         ``R``'s model error, counted once per correlation time, does not hold).  The filter's
         own mean and covariance are unchanged.
     extrapolate_beyond_bounds : bool
-        UKF: predict a sigma point beyond the state's bounds (``eta`` at +-1, ``s_c`` at 0 or
-        ``L``) by linear extrapolation through the mean from its partner instead of at the bound,
-        which biased the unscented mean (:func:`~.ukf.extrapolate_beyond_bounds`).  False clips.
+        UKF: predict a sigma point beyond a friction state's bounds (``eta`` = +-1) by linear
+        extrapolation through the mean from its partner instead of at the bound, which biased
+        the unscented mean (:func:`~.ukf.extrapolate_beyond_bounds`).  ``s_c``'s sigma points
+        stay clipped to [0, L]: the tip is a stop where a tip contact sits.  False clips all.
     skip_inert_sigma_points : bool
         UKF: without contact, solve the chain only at the sigma points that move ``eta`` (the
         model does not look at the force or ``s_c`` then; :meth:`_solved_sigma_points`); the
@@ -315,9 +317,9 @@ class OnlineEstimator:
         self.extrapolate_beyond_bounds = bool(extrapolate_beyond_bounds)
         # the friction states' box only: s_c's bound at the tip is a physical stop where a tip
         # contact sits, and clipping its sigma points there keeps the estimate on it
-        lo, hi = np.full(dim, -np.inf), np.full(dim, np.inf)
-        lo[self.layout.eta], hi[self.layout.eta] = self.layout.lower()[self.layout.eta], self.layout.upper()[self.layout.eta]
-        self._lower, self._upper = lo, hi
+        eta = self.layout.eta
+        self._lower, self._upper = np.full(dim, -np.inf), np.full(dim, np.inf)
+        self._lower[eta], self._upper[eta] = self.layout.lower()[eta], self.layout.upper()[eta]
 
     def summary(self) -> dict:
         """What the estimator did, JSON-serialisable: the counters and the cable offsets in use
