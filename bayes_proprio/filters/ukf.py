@@ -131,14 +131,14 @@ def extrapolate_beyond_bounds(sigmas: np.ndarray, Z: np.ndarray, lower: np.ndarr
     ndarray (2n + 1, m): a copy of ``Z`` if any prediction changed, else ``Z`` itself.
     """
     n = sigmas.shape[1]
-    out = np.any((sigmas < lower) | (sigmas > upper), axis=1)
+    out = ((sigmas < lower) | (sigmas > upper)).any(axis=1)
     if not out.any():
         return Z
     plus, minus = out[1:n + 1], out[n + 1:]
     Z = Z.copy()
-    for k in np.flatnonzero(plus & ~minus):
-        Z[1 + k] = 2.0 * Z[0] - Z[1 + n + k]
-    for k in np.flatnonzero(minus & ~plus):
-        Z[1 + n + k] = 2.0 * Z[0] - Z[1 + k]
+    Zp, Zm = Z[1:n + 1], Z[n + 1:]  # views: x + U_k and x - U_k
+    for dst, src, fix in ((Zp, Zm, plus & ~minus), (Zm, Zp, minus & ~plus)):  # disjoint rows
+        if fix.any():
+            dst[fix] = 2.0 * Z[0] - src[fix]
     return Z
 
