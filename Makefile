@@ -4,6 +4,9 @@
 # and CI; CONTRIBUTING.md says what each runs.
 PYTHON ?= python3
 VENV   ?= .venv
+# pytest-xdist workers for the suites: one per core (`make test JOBS=1` runs them in one process);
+# --dist loadfile keeps each test file, and its module fixtures, in one worker.
+JOBS   ?= auto
 BIN     = $(VENV)/bin
 
 .PHONY: demo test test-fast check lint typecheck format bench clean
@@ -18,10 +21,10 @@ demo: $(BIN)/.installed
 	$(BIN)/bayes-proprio demo
 
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
 
 test-fast: $(BIN)/.installed
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile -m "not slow"
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .
