@@ -204,6 +204,36 @@ def test_mcap_file_is_valid_mcap_with_ros2_schemas(session, tmp_path):
     assert len(times) == n and times == sorted(times)  # written in time order
 
 
+def test_every_message_decodes_from_the_schemas_the_file_carries(session, tmp_path):
+    """What Foxglove does on opening the file: parse each channel's embedded ``ros2msg`` schema
+    text (with its ``MSG:`` dependencies) and decode the CDR payload with it, without rosbags'
+    type store. A schema that lacks a dependency or disagrees with the payload fails here."""
+    mcap_ros2_decoder = pytest.importorskip("mcap_ros2.decoder")
+    from mcap.reader import make_reader
+
+    path, _ = session
+    bag = tmp_path / "bag"
+    export_session(path, "mcap", bag, ExportOptions(shape_rate_hz=10.0))
+    (f,) = bag.glob("*.mcap")
+    with open(f, "rb") as fh:
+        decoded = list(make_reader(fh, decoder_factories=[mcap_ros2_decoder.DecoderFactory()]).iter_decoded_messages())
+    by_topic: dict[str, list] = {}
+    for _, channel, _, msg in decoded:
+        by_topic.setdefault(channel.topic, []).append(msg)
+    with open(f, "rb") as fh:
+        counts = make_reader(fh).get_summary().statistics.channel_message_counts
+    assert len(decoded) == sum(counts.values())  # every message, on every channel, decoded
+    wrench = by_topic["/bayes_proprio/ukf/contact_force"]
+    assert all(m.header.frame_id for m in wrench)
+    assert all(np.isfinite([m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]).all() for m in wrench)
+    path_msgs = by_topic["/bayes_proprio/ukf/backbone"]
+    assert path_msgs and all(len(m.poses) > 1 for m in path_msgs)
+    # the backbone starts at the base, in metres
+    p0 = path_msgs[0].poses[0].pose.position
+    assert abs(p0.x) < 1e-9 and abs(p0.y) < 1e-9 and abs(p0.z) < 1e-9
+    assert max(abs(m.poses[-1].pose.position.z) for m in path_msgs) < 0.1
+
+
 def test_streams_round_trip_through_import_rosbag(session, tmp_path):
     path, k = session
     bag = tmp_path / "bag"
