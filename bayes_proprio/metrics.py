@@ -43,7 +43,7 @@ class Truth:
         ``s_c`` held from the last truth sample (no interpolation across an onset)."""
         idx = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, len(self.t) - 1)
 
-        def interp(Y):
+        def interp(Y: np.ndarray) -> np.ndarray:
             return np.column_stack([np.interp(tq, self.t, Y[:, k]) for k in range(Y.shape[1])])
 
         return Truth(tq, interp(self.force), self.s_c[idx], self.in_contact[idx], interp(self.tip))

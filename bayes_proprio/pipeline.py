@@ -12,9 +12,9 @@ through an estimator into sinks; :func:`filter_session` does it for a recorded s
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Protocol, TextIO, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, TextIO, runtime_checkable
 
 import numpy as np
 
@@ -25,7 +25,12 @@ from .estimates import Estimate
 from .filters.online import FilterOptions, OnlineEstimator
 from .mechanics.chain import ChainModel
 from .models.rig import RigConventions, session_gravity
-from .samples import Stream
+from .samples import Sample, Stream
+
+if TYPE_CHECKING:
+    from .design import RobotDesign
+    from .filters.online import Counters
+    from .models.measurement import MeasurementModel
 
 __all__ = [
     "ConsoleSink",
@@ -33,6 +38,7 @@ __all__ = [
     "EstimateSink",
     "ListSink",
     "SessionSink",
+    "StreamEstimator",
     "filter_session",
     "make_estimator",
     "run_online",
@@ -42,7 +48,25 @@ __all__ = [
 ESTIMATOR_KINDS = ("ukf", "ekf", "baseline")
 
 
-def make_estimator(design, options: FilterOptions | None = None, **kw):
+class StreamEstimator(Protocol):
+    """What the pipeline needs of an estimator (:func:`make_estimator` builds one): estimates
+    from a stream of samples, its counters, its measurement model and a JSON summary."""
+
+    @property
+    def kind(self) -> str: ...
+
+    @property
+    def model(self) -> MeasurementModel: ...
+
+    @property
+    def counters(self) -> Counters: ...
+
+    def run(self, samples: Iterable[Sample]) -> Iterator[Estimate]: ...
+
+    def summary(self) -> dict[str, Any]: ...
+
+
+def make_estimator(design: RobotDesign, options: FilterOptions | None = None, **kw: Any) -> StreamEstimator:
     """An estimator with ``run(samples)``, ``counters`` and ``summary()``: :class:`OnlineEstimator`
     (``options.kind`` ``"ukf"`` or ``"ekf"``) or
     :class:`~bayes_proprio.filters.baseline_stream.BaselineEstimator` (``"baseline"``, the paper's
@@ -81,7 +105,7 @@ class ListSink:
 class ConsoleSink:
     """Prints one line per ``every_s`` seconds of data: force [g], s_c [mm] with 1-sigma, regime."""
 
-    def __init__(self, every_s: float = 0.5, stream: TextIO | None = None):
+    def __init__(self, every_s: float = 0.5, stream: TextIO | None = None) -> None:
         self.every_s = float(every_s)
         self.stream = stream or sys.stdout
         self._next: float | None = None
@@ -131,10 +155,10 @@ class SessionSink:
         self,
         path: str | Path,
         name: str,
-        meta: dict | None = None,
+        meta: dict[str, Any] | None = None,
         overwrite: bool = True,
-        meta_at_close: Callable[[], dict] | None = None,
-    ):
+        meta_at_close: Callable[[], dict[str, Any]] | None = None,
+    ) -> None:
         self.path = Path(path)
         self.name = name
         self.meta = dict(meta or {})
@@ -187,8 +211,8 @@ class SessionSink:
 
 
 def run_online(
-    samples: Iterable | Driver,
-    estimator: OnlineEstimator,
+    samples: Iterable[Sample] | Driver,
+    estimator: StreamEstimator,
     sinks: Iterable[EstimateSink],
     progress_total: int | None = None,
 ) -> int:
@@ -210,7 +234,7 @@ def run_online(
         disable=None if progress_total else True,
     )
 
-    def counted(src):
+    def counted(src: Iterable[Sample]) -> Iterator[Sample]:
         for s in src:
             bar.update()
             yield s
@@ -234,7 +258,7 @@ def run_online(
     return n
 
 
-def _gravity_chain(design, options: FilterOptions, gravity: np.ndarray) -> ChainModel:
+def _gravity_chain(design: RobotDesign, options: FilterOptions, gravity: np.ndarray) -> ChainModel:
     """The estimator's chain with gravity [m/s^2, base frame], at the estimator's own tolerance."""
     if options.kind == "baseline":
         return ChainModel(design, gravity=gravity)
@@ -251,10 +275,10 @@ def filter_session(
     options: FilterOptions | None = None,
     name: str | None = None,
     console: bool = True,
-    design=None,
+    design: RobotDesign | None = None,
     bias: np.ndarray | None = None,
-    tare_reference=None,
-) -> tuple[int, OnlineEstimator]:
+    tare_reference: Sequence[float] | str | None = None,
+) -> tuple[int, StreamEstimator]:
     """Run the online estimator over a recorded session and write its estimates back into the file.
 
     Parameters

@@ -11,10 +11,24 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Iterable
-from typing import Any
+from collections.abc import Iterable, Iterator
+from typing import Any, Never, Protocol, TypeVar, overload
 
-__all__ = ["bar", "enabled", "set_enabled"]
+__all__ = ["ProgressBar", "bar", "enabled", "set_enabled"]
+
+_T = TypeVar("_T")
+_T_co = TypeVar("_T_co", covariant=True)
+
+
+class ProgressBar(Protocol[_T_co]):
+    """What the package uses of a :class:`tqdm.tqdm` bar: iterating over the wrapped items,
+    counting by hand (:meth:`update`) and closing."""
+
+    def __iter__(self) -> Iterator[_T_co]: ...
+
+    def update(self, n: float = 1) -> bool | None: ...
+
+    def close(self) -> None: ...
 
 _enabled: bool | None = None  # None: as the environment says
 
@@ -33,8 +47,24 @@ def enabled() -> bool:
     return os.environ.get("BAYES_PROPRIO_PROGRESS", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
-def bar(iterable: Iterable | None = None, desc: str | None = None, total: float | None = None, **kw: Any):
-    """A :class:`tqdm.tqdm` progress bar on stderr (off when not a terminal or switched off)."""
+@overload
+def bar(
+    iterable: Iterable[_T], desc: str | None = None, total: float | None = None, **kw: Any
+) -> ProgressBar[_T]: ...
+
+
+@overload
+def bar(
+    iterable: None = None, desc: str | None = None, total: float | None = None, **kw: Any
+) -> ProgressBar[Never]: ...
+
+
+def bar(
+    iterable: Iterable[_T] | None = None, desc: str | None = None, total: float | None = None, **kw: Any
+) -> ProgressBar[_T] | ProgressBar[Never]:
+    """A :class:`tqdm.tqdm` progress bar on stderr (off when not a terminal or switched off);
+    over ``iterable`` it yields its items, without one it counts :meth:`ProgressBar.update` calls.
+    ``kw`` goes to :class:`tqdm.tqdm` (``unit``, ``unit_scale``, ``leave``, ``disable``)."""
     from tqdm import tqdm
 
     kw.setdefault("leave", False)
@@ -43,4 +73,5 @@ def bar(iterable: Iterable | None = None, desc: str | None = None, total: float 
         kw["disable"] = True
     else:
         kw.setdefault("disable", None)
-    return tqdm(iterable, desc=desc, total=total, file=sys.stderr, **kw)
+    pb: ProgressBar[_T] = tqdm(iterable, desc=desc, total=total, file=sys.stderr, **kw)
+    return pb

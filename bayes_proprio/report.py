@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import html
 import json
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -25,7 +27,19 @@ import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
 from . import GRAM_FORCE_N  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
 from .models.regime import CableRegime  # noqa: E402
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
+    from .models.measurement import MeasurementModel
+    from .session import Estimates, TruthData
+
+#: Scores per scenario and estimator: {scenario: {estimator: {metric: value}}}, the metrics of
+#: :func:`bayes_proprio.metrics.accuracy` (``force_err_g`` [g], ``s_c_err_mm`` [mm], ...).
+Scores = Mapping[str, Mapping[str, Mapping[str, float]]]
 
 __all__ = ["plot_forces", "plot_nis", "plot_regime", "plot_s_c", "plot_shapes", "write_report"]
 
@@ -36,7 +50,7 @@ def _color(name: str) -> str:
     return _COLORS.get(name.split("_")[0], "tab:gray")
 
 
-def plot_forces(ax_list, est: dict, truth=None) -> None:
+def plot_forces(ax_list: Sequence[Axes], est: Mapping[str, Estimates], truth: TruthData | None = None) -> None:
     """Fx, Fy, Fz [g] of each estimate set in ``est`` ({name: Estimates}) with 95% bands."""
     for k, ax in enumerate(ax_list):
         for name, e in est.items():
@@ -51,7 +65,7 @@ def plot_forces(ax_list, est: dict, truth=None) -> None:
     ax_list[0].legend(fontsize=7, ncol=4)
 
 
-def plot_s_c(ax, est: dict, truth=None) -> None:
+def plot_s_c(ax: Axes, est: Mapping[str, Estimates], truth: TruthData | None = None) -> None:
     """s_c [mm] with 95% bands while in contact."""
     for name, e in est.items():
         inc = e.extra.get("in_contact", np.ones(len(e.t), bool)).astype(bool)
@@ -66,7 +80,7 @@ def plot_s_c(ax, est: dict, truth=None) -> None:
     ax.legend(fontsize=7)
 
 
-def plot_regime(ax, e) -> None:
+def plot_regime(ax: Axes, e: Estimates) -> None:
     """Friction regime of every cable (colour bands) and the contact mode."""
     codes = e.extra.get("regime")
     if codes is None:
@@ -97,16 +111,16 @@ def plot_regime(ax, e) -> None:
         ax.plot(t, codes.shape[1] - 0.5 + 0.4 * (mode > 0), "k", lw=1)
     ax.set_yticks(range(codes.shape[1]))
     ax.set_yticklabels([f"cable {a}" for a in range(codes.shape[1])])
-    handles = [plt.Rectangle((0, 0), 1, 1, color=v, ec="k") for v in cmap.values()]
+    handles = [Rectangle((0, 0), 1, 1, color=v, ec="k") for v in cmap.values()]
     ax.legend(handles, ["pulling in", "paying out", "stuck", "slack"], fontsize=7, ncol=4, loc="upper right")
     ax.set_title("friction regime (line on top: contact)", fontsize=9)
 
 
-def plot_nis(ax, e) -> None:
+def plot_nis(ax: Axes, e: Estimates) -> None:
     """NIS per update with the chi-square 95% bounds of its degrees of freedom, and where the
     NIS monitor flags a mismatch (``nis_mismatch``)."""
     nis, dof = e.extra.get("nis"), e.extra.get("nis_dof")
-    if nis is None:
+    if nis is None or dof is None:
         return
     ok = dof > 0
     ax.semilogy(e.t[ok], nis[ok] / dof[ok], ".", ms=1, color="tab:blue", label="NIS / dof")
@@ -135,7 +149,14 @@ def plot_nis(ax, e) -> None:
 
 
 def plot_shapes(
-    ax, model, e, truth=None, times=(0.25, 0.5, 0.75, 1.0), n_samples: int = 30, seed: int = 0, tensions=None
+    ax: Axes,
+    model: MeasurementModel,
+    e: Estimates,
+    truth: TruthData | None = None,
+    times: Sequence[float] = (0.25, 0.5, 0.75, 1.0),
+    n_samples: int = 30,
+    seed: int = 0,
+    tensions: Callable[[float], np.ndarray | None] | None = None,
 ) -> None:
     """Backbone shapes at fractions ``times`` of the session: mean, a band from ``n_samples``
     states drawn from the covariance (solved through the chain), and the true shape."""
@@ -173,7 +194,7 @@ def plot_shapes(
 
 
 def write_report(
-    path: str | Path, out_dir: str | Path, names: list[str] | None = None, metrics: dict | None = None
+    path: str | Path, out_dir: str | Path, names: list[str] | None = None, metrics: Scores | None = None
 ) -> Path:
     """PNG figures and ``report.html`` for the estimates stored in a session file."""
     from .design import loads_design
@@ -210,9 +231,10 @@ def write_report(
     mm = MeasurementModel(ChainModel(design), side=float(e.meta.get("side", -1.0)) if e.meta else -1.0)
     ten = s.streams[next(k for k in s.streams if k.value == "tension")]
 
-    def tensions_at(t):
+    def tensions_at(t: float) -> np.ndarray:
         i = int(np.clip(np.searchsorted(ten.t, t), 0, len(ten.t) - 1))
-        return np.maximum(ten.values[max(i - 8, 0) : i + 8].mean(axis=0), 0.0)
+        T: np.ndarray = np.maximum(ten.values[max(i - 8, 0) : i + 8].mean(axis=0), 0.0)
+        return T
 
     fig, ax = plt.subplots(figsize=(6, 6))
     plot_shapes(ax, mm, e, truth, tensions=tensions_at)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from .. import __version__
@@ -229,7 +230,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if rest[:1] == ["--"]:  # `bench NAME -- ARGS`: the separator is argparse's, not the bench's
         rest = rest[1:]
     argv = (["--quick"] if args.quick else []) + (["--out", args.out] if args.out else []) + rest
-    return mod.main(argv)
+    bench_main: Callable[[list[str]], int] = mod.main  # every benchmark's entry point
+    return bench_main(argv)
 
 
 # ------------------------------------------------------------------------------ main
@@ -467,7 +469,8 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "steps", 2) is not None and getattr(args, "steps", 2) < 2:
         parser.error("--steps must be at least 2")
     try:
-        return args.func(args)
+        command: Callable[[argparse.Namespace], int] = args.func  # set by each subparser
+        return command(args)
     except BayesProprioError as exc:
         print(f"bayes-proprio {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

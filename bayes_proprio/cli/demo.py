@@ -4,6 +4,7 @@ or with ``--shape-only`` the chain's shapes under a cable sweep."""
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -103,7 +104,9 @@ def _shape_demo(args: argparse.Namespace) -> int:
     return EXIT_OK if failed == 0 else EXIT_FAILED
 
 
-def _plot_shapes(shapes, pulls, name, args, png: Path) -> None:
+def _plot_shapes(
+    shapes: dict[str, list[FloatArray]], pulls: FloatArray, name: str, args: argparse.Namespace, png: Path
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -127,7 +130,7 @@ def _plot_shapes(shapes, pulls, name, args, png: Path) -> None:
     plt.close(fig)
 
 
-def _scores(session_path, names):
+def _scores(session_path: str | Path, names: Sequence[str]) -> dict[str, dict[str, float]]:
     """Accuracy of each estimate set against the session's ground truth (if it has one)."""
     from ..metrics import Truth, accuracy
     from ..session import read_estimates, read_session

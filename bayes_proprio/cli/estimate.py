@@ -5,15 +5,22 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import BayesProprioError, SensorHealthError
 from .common import EXIT_FAILED, EXIT_OK
 
+if TYPE_CHECKING:
+    from ..design import RobotDesign
+    from ..drivers.base import Driver
+    from ..models.rig import RigConventions
+    from ..pipeline import StreamEstimator
+
 
 # ------------------------------------------------------------------------------ filter
-def _live_source(args: argparse.Namespace, design):
+def _live_source(args: argparse.Namespace, design: RobotDesign) -> Driver:
     """A driver for live work: the twin (optionally in real time), or Net F/T + serial load cells."""
     if args.twin and (args.netft or args.tension_port):
         raise BayesProprioError(
@@ -123,7 +130,7 @@ def _cmd_filter(args: argparse.Namespace) -> int:
     return EXIT_OK if c.rejected == 0 else EXIT_FAILED
 
 
-def _live_rig(args: argparse.Namespace, est, design):
+def _live_rig(args: argparse.Namespace, est: StreamEstimator, design: RobotDesign) -> RigConventions:
     """The rig conventions of a live source: only what the options state (a live source has no
     session calibration)."""
     from ..mechanics.chain import ChainModel

@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
-from typing import Protocol, runtime_checkable
+from typing import Protocol, Self, runtime_checkable
 
 from ..samples import Sample, SampleFlag
 
@@ -101,7 +101,7 @@ class DriverBase:
         self._running = False
         self._close()
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         self.start()
         return self
 

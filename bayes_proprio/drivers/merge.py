@@ -33,7 +33,7 @@ OVERFLOW_POLICIES = ("drop_oldest", "block")
 class _Source:
     driver: Driver
     key: str
-    buf: deque = field(default_factory=deque)  # (sample, host arrival time)
+    buf: deque[tuple[Sample, float]] = field(default_factory=deque)  # (sample, host arrival time)
     done: bool = False
     gap_pending: bool = False
     received: int = 0

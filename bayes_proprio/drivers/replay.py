@@ -12,7 +12,7 @@ import dataclasses
 import heapq
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -28,14 +28,14 @@ _SLEEP_QUANTUM_S = 0.001
 _SAMPLE_FIELDS = ("stream", "t", "values", "flags", "seq")
 
 
-def _sample_factory():
+def _sample_factory() -> Callable[[Stream, float, np.ndarray, SampleFlag, int], Sample]:
     """A constructor for already-validated samples.
 
-    ``Sample.__post_init__`` re-validates every sample (about 5 us each).  The replayed rows
-    were validated when the file was read (finite times, float64 rows of the right width, the
-    NAN flag set wherever a value is not finite), so where :class:`Sample` has exactly the
-    fields this module knows, the instance is filled directly (under 1 us).  If the Sample
-    class ever changes, the normal constructor is used.
+    ``Sample.__post_init__`` re-validates every sample, which dominates the cost of a replay.
+    The replayed rows were validated when the file was read (finite times, float64 rows of the
+    right width, the NAN flag set wherever a value is not finite), so where :class:`Sample` has
+    exactly the fields this module knows, the instance is filled directly.  If the Sample class
+    ever changes, the normal constructor is used.
     """
     if tuple(f.name for f in dataclasses.fields(Sample)) != _SAMPLE_FIELDS:  # pragma: no cover
         return Sample

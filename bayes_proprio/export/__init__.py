@@ -11,10 +11,14 @@ from __future__ import annotations
 
 import heapq
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import InputError
 from .bag import ExportResult, write_bag
 from .topics import STREAM_TOPICS, ExportOptions, estimate_topics
+
+if TYPE_CHECKING:
+    from ..design import RobotDesign
 
 __all__ = ["EXPORT_FORMATS", "ExportOptions", "ExportResult", "STREAM_TOPICS", "estimate_topics", "export_session"]
 
@@ -27,7 +31,7 @@ def export_session(
     to: str,
     out: str | Path,
     options: ExportOptions | None = None,
-    design=None,
+    design: RobotDesign | None = None,
     progress: bool | None = None,
 ) -> ExportResult:
     """Export a session file.

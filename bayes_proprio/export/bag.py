@@ -18,12 +18,12 @@ from ..errors import InputError
 from .messages import Message, RosMessages
 
 if TYPE_CHECKING:
-    from rosbags.interfaces import Connection
+    from rosbags.interfaces import Connection, Qos
 
 __all__ = ["ExportResult", "write_bag"]
 
 
-def _latched_qos():
+def _latched_qos() -> list[Qos]:
     """The QoS ROS 2 publishes ``/tf_static`` with (reliable, transient local, depth 1), so that
     ``ros2 bag play`` hands the transform to subscribers that start late."""
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime

@@ -13,12 +13,17 @@ in the F/T sensor frame, the tip pose ``x, y, z, qw, qx, qy, qz``, ``eta_<i>``; 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError
 from ..samples import Stream
+
+if TYPE_CHECKING:
+    from ..session import Estimates, Session
 
 __all__ = ["write_csv", "stream_headers"]
 
@@ -45,7 +50,9 @@ def _write(path: Path, header: list[str], cols: list[np.ndarray], fmts: list[str
     return n
 
 
-def write_csv(out: str | Path, session, estimates: list, streams: bool = True, truth: bool = True) -> dict[str, int]:
+def write_csv(
+    out: str | Path, session: Session, estimates: Sequence[Estimates], streams: bool = True, truth: bool = True
+) -> dict[str, int]:
     """Write the streams, ``estimates`` (a list of :class:`~bayes_proprio.session.Estimates`) and
     (``truth``, when the session has it) the ground truth as CSV files into the new or empty
     folder ``out``; returns the rows per file.

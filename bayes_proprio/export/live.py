@@ -22,6 +22,7 @@ listens.  ZeroMQ's PUB drops messages for subscribers that are not connected yet
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,12 @@ from ..samples import Sample, Stream
 from .messages import ARRAY, FRAME_BASE, MM_PER_M, PATH, POINT, POSE_COV, WRENCH, Message, RosMessages
 from .shape import ShapeSampler
 from .topics import HEALTH_FIELDS
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
+
+    from ..design import RobotDesign
+    from ..estimates import Estimate
 
 __all__ = ["DEFAULT_ADDRESS", "LivePublisher"]
 
@@ -56,13 +63,13 @@ class LivePublisher:
 
     def __init__(
         self,
-        design,
+        design: RobotDesign,
         name: str = "ukf",
         address: str = DEFAULT_ADDRESS,
         shape_rate_hz: float = 20.0,
         side: float = -1.0,
-        typestore=None,
-    ):
+        typestore: Typestore | None = None,
+    ) -> None:
         try:
             import zmq
         except ImportError as exc:  # pragma: no cover - pyzmq is a dependency
@@ -99,7 +106,7 @@ class LivePublisher:
         self._sock.send_multipart([m.topic.encode(), m.msgtype.encode(), self.rm.serialize(m)])
         self.sent += 1
 
-    def write(self, e) -> None:
+    def write(self, e: Estimate) -> None:
         """Publish one :class:`~bayes_proprio.estimates.Estimate`."""
         pre = f"/bayes_proprio/{self.name}/"
         t = int(round(max(e.t, 0.0) * 1e9))

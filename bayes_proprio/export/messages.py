@@ -17,12 +17,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .._typing import FloatArray, IntArray
 from ..errors import InputError
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 __all__ = [
     "FRAME_BASE",
@@ -30,6 +34,7 @@ __all__ = [
     "MM_PER_M",
     "Message",
     "RosMessages",
+    "RosMsg",
     "quaternion_about_y",
     "rotation_to_quaternion",
 ]
@@ -48,6 +53,13 @@ ARRAY = "std_msgs/msg/Float64MultiArray"
 TF = "tf2_msgs/msg/TFMessage"
 
 
+class RosMsg(Protocol):
+    """A ``rosbags`` message instance.  Its classes are made at run time from the typestore's
+    message definitions; statically all that is known is the ROS type name each carries."""
+
+    __msgtype__: ClassVar[str]
+
+
 @dataclass(frozen=True)
 class Message:
     """One message to write: ``topic``, ROS type name ``msgtype``, time ``t_ns`` [ns], ``msg``."""
@@ -55,10 +67,10 @@ class Message:
     topic: str
     msgtype: str
     t_ns: int
-    msg: Any
+    msg: RosMsg
 
 
-def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
+def rotation_to_quaternion(R: ArrayLike) -> FloatArray:
     """Unit quaternion ``(w, x, y, z)`` of a rotation matrix (3, 3) (Shepperd's method)."""
     R = np.asarray(R, float)
     tr = np.trace(R)
@@ -75,10 +87,11 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
         q[1 + j] = (R[j, i] + R[i, j]) / s
         q[1 + k] = (R[k, i] + R[i, k]) / s
     q = np.asarray(q, float)
-    return q / np.linalg.norm(q)
+    unit: FloatArray = q / np.linalg.norm(q)
+    return unit
 
 
-def quaternion_about_y(phi: np.ndarray) -> np.ndarray:
+def quaternion_about_y(phi: ArrayLike) -> FloatArray:
     """Quaternions ``(w, x, y, z)`` (n, 4) of rotations by ``phi`` (n,) [rad] about the base y axis.
 
     The chain is planar in the base x-z plane and its tangent at arc angle ``phi`` is
@@ -98,7 +111,7 @@ class RosMessages:
         Message definitions (default ROS 2 Humble).
     """
 
-    def __init__(self, typestore: Any = None):
+    def __init__(self, typestore: Typestore | None = None) -> None:
         from rosbags.typesys import Stores, get_typestore
 
         self.store = typestore if typestore is not None else get_typestore(Stores.ROS2_HUMBLE)
@@ -112,11 +125,11 @@ class RosMessages:
         self._Pose, self._T = T["geometry_msgs/msg/Pose"], T
 
     # ------------------------------------------------------------------ helpers
-    def header(self, t_ns: int, frame: str):
+    def header(self, t_ns: int, frame: str) -> RosMsg:
         sec, nsec = divmod(int(t_ns), 1_000_000_000)
         return self._Header(stamp=self._Time(sec=sec, nanosec=nsec), frame_id=frame)
 
-    def pose(self, p_m: Sequence[float], q_wxyz: Sequence[float] = (1.0, 0.0, 0.0, 0.0)):
+    def pose(self, p_m: Sequence[float] | FloatArray, q_wxyz: Sequence[float] | FloatArray = (1.0, 0.0, 0.0, 0.0)) -> RosMsg:
         return self._Pose(
             position=self._Pt(x=float(p_m[0]), y=float(p_m[1]), z=float(p_m[2])),
             orientation=self._Q(x=float(q_wxyz[1]), y=float(q_wxyz[2]), z=float(q_wxyz[3]), w=float(q_wxyz[0])),
@@ -127,7 +140,7 @@ class RosMessages:
         return bytes(self.store.serialize_cdr(m.msg, m.msgtype))
 
     # ------------------------------------------------------------------ messages
-    def wrench(self, t_ns: int, frame: str, force_n: ArrayLike, torque_nm: ArrayLike):
+    def wrench(self, t_ns: int, frame: str, force_n: ArrayLike, torque_nm: ArrayLike) -> RosMsg:
         W = self._T["geometry_msgs/msg/Wrench"]
         f, tq = np.asarray(force_n, float), np.asarray(torque_nm, float)
         return self._T[WRENCH](
@@ -135,15 +148,23 @@ class RosMessages:
             wrench=W(force=self._V3(x=f[0], y=f[1], z=f[2]), torque=self._V3(x=tq[0], y=tq[1], z=tq[2])),
         )
 
-    def point(self, t_ns: int, frame: str, p_m: Sequence[float]):
+    def point(self, t_ns: int, frame: str, p_m: Sequence[float] | FloatArray) -> RosMsg:
         return self._T[POINT](
             header=self.header(t_ns, frame), point=self._Pt(x=float(p_m[0]), y=float(p_m[1]), z=float(p_m[2]))
         )
 
-    def pose_stamped(self, t_ns: int, frame: str, p_m, q_wxyz=(1.0, 0.0, 0.0, 0.0)):
+    def pose_stamped(
+        self,
+        t_ns: int,
+        frame: str,
+        p_m: Sequence[float] | FloatArray,
+        q_wxyz: Sequence[float] | FloatArray = (1.0, 0.0, 0.0, 0.0),
+    ) -> RosMsg:
         return self._T[POSE](header=self.header(t_ns, frame), pose=self.pose(p_m, q_wxyz))
 
-    def point_with_covariance(self, t_ns: int, frame: str, p_m: Sequence[float], cov_m2: np.ndarray):
+    def point_with_covariance(
+        self, t_ns: int, frame: str, p_m: Sequence[float] | FloatArray, cov_m2: ArrayLike
+    ) -> RosMsg:
         """A point and its (3, 3) covariance [m^2] as ``PoseWithCovarianceStamped``.
 
         The orientation is not estimated: identity, and the rotational rows and columns of the
@@ -154,7 +175,7 @@ class RosMessages:
         PWC = self._T["geometry_msgs/msg/PoseWithCovariance"]
         return self._T[POSE_COV](header=self.header(t_ns, frame), pose=PWC(pose=self.pose(p_m), covariance=C.ravel()))
 
-    def path(self, t_ns: int, frame: str, points_m: np.ndarray):
+    def path(self, t_ns: int, frame: str, points_m: ArrayLike) -> RosMsg:
         """A backbone (n, 3) [m] as ``nav_msgs/Path``; each pose's z axis along the tangent."""
         pts = np.asarray(points_m, float)
         d = np.gradient(pts, axis=0) if len(pts) > 1 else np.array([[0.0, 0.0, 1.0]])
@@ -162,7 +183,9 @@ class RosMessages:
         poses = [self.pose_stamped(t_ns, frame, p, qq) for p, qq in zip(pts, q)]
         return self._T[PATH](header=self.header(t_ns, frame), poses=poses)
 
-    def joints(self, t_ns: int, names: Sequence[str], position=None, effort=None):
+    def joints(
+        self, t_ns: int, names: Sequence[str], position: ArrayLike | None = None, effort: ArrayLike | None = None
+    ) -> RosMsg:
         empty = np.zeros(0, np.float64)
         return self._T[JOINTS](
             header=self.header(t_ns, ""),
@@ -172,7 +195,7 @@ class RosMessages:
             effort=empty if effort is None else np.asarray(effort, np.float64),
         )
 
-    def array(self, values: np.ndarray, labels: Sequence[str]):
+    def array(self, values: ArrayLike, labels: Sequence[str]) -> RosMsg:
         """A ``Float64MultiArray``: 1-D ``values`` with one dimension whose label lists ``labels``
         (comma-separated), or 2-D ``values`` (row-major) with dimensions ``labels[0]``, ``labels[1]``."""
         v = np.asarray(values, np.float64)
@@ -188,7 +211,9 @@ class RosMessages:
             raise InputError(f"array message: values must be 1-D or 2-D, got shape {v.shape}")
         return self._T[ARRAY](layout=L(dim=dims, data_offset=0), data=v.ravel())
 
-    def static_transform(self, t_ns: int, parent: str, child: str, translation_m, q_wxyz):
+    def static_transform(
+        self, t_ns: int, parent: str, child: str, translation_m: ArrayLike, q_wxyz: ArrayLike
+    ) -> RosMsg:
         TS, Tr = self._T["geometry_msgs/msg/TransformStamped"], self._T["geometry_msgs/msg/Transform"]
         tr = np.asarray(translation_m, float)
         q = np.asarray(q_wxyz, float)
@@ -202,7 +227,7 @@ class RosMessages:
         return self._T[TF](transforms=[ts])
 
 
-def time_ns(t_s: np.ndarray, offset_s: float, what: str) -> np.ndarray:
+def time_ns(t_s: ArrayLike, offset_s: float, what: str) -> IntArray:
     """Session times [s] to ROS time stamps [ns] (int64), refusing what a stamp cannot hold.
 
     Raises
@@ -220,4 +245,5 @@ def time_ns(t_s: np.ndarray, offset_s: float, what: str) -> np.ndarray:
             f"{what}: time {t.min():.9g} s is negative; ROS stamps are unsigned: pass a time offset "
             f"of at least {-t.min() + float(offset_s):.9g} s (--time-offset)"
         )
-    return np.round(t * 1e9).astype(np.int64)
+    stamps: IntArray = np.round(t * 1e9).astype(np.int64)
+    return stamps

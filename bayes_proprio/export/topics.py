@@ -27,9 +27,11 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._typing import FloatArray, IntArray
 from ..errors import InputError
 from ..samples import Stream
 from .messages import (
@@ -50,6 +52,12 @@ from .messages import (
     time_ns,
 )
 from .shape import ShapeSampler, shape_times
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
+
+    from ..design import RobotDesign
+    from ..session import Estimates, Session
 
 __all__ = ["ExportOptions", "estimate_messages", "estimate_topics", "stream_messages", "STREAM_TOPICS"]
 
@@ -111,7 +119,7 @@ class ExportOptions:
     shape_rate_hz: float = 50.0
     time_offset_s: float | None = None
     points_per_element: int = 3
-    typestore: object = field(default=None, repr=False)
+    typestore: Typestore | None = field(default=None, repr=False)
 
 
 def estimate_topics(name: str) -> dict[str, str]:
@@ -119,7 +127,9 @@ def estimate_topics(name: str) -> dict[str, str]:
     return {f"/bayes_proprio/{name}/{k}": v for k, v in ESTIMATE_TOPICS.items()}
 
 
-def stream_messages(session, rm: RosMessages, design, offset_s: float = 0.0) -> list[Iterator[Message]]:
+def stream_messages(
+    session: Session, rm: RosMessages, design: RobotDesign, offset_s: float = 0.0
+) -> list[Iterator[Message]]:
     """Messages of the sensor streams and ``/tf_static``: one time-ordered iterator per stream.
 
     The time stamps are checked here (:func:`~.messages.time_ns`), the messages built lazily.
@@ -170,7 +180,9 @@ def stream_messages(session, rm: RosMessages, design, offset_s: float = 0.0) -> 
     return out
 
 
-def truth_messages(session, rm: RosMessages, design, offset_s: float = 0.0) -> list[Iterator[Message]]:
+def truth_messages(
+    session: Session, rm: RosMessages, design: RobotDesign, offset_s: float = 0.0
+) -> list[Iterator[Message]]:
     """The simulated twin's ground truth under ``/truth/`` (one time-ordered iterator; empty
     without truth): ``contact_force`` (base frame), ``tip`` (pose), ``backbone`` (Path) and
     ``state`` (``in_contact, s_c [mm], eta_<i>``; s_c NaN without contact)."""
@@ -201,7 +213,7 @@ def truth_messages(session, rm: RosMessages, design, offset_s: float = 0.0) -> l
     return [rows()]
 
 
-def resolve_time_offset(session, sets: list, offset_s: float | None) -> float:
+def resolve_time_offset(session: Session, sets: Sequence[Estimates], offset_s: float | None) -> float:
     """The offset [s] added to every time: ``offset_s``, or (None) what starts the session at 0."""
     if offset_s is not None:
         return float(offset_s)
@@ -213,7 +225,7 @@ def resolve_time_offset(session, sets: list, offset_s: float | None) -> float:
     return max(0.0, -lo) if np.isfinite(lo) else 0.0
 
 
-def _tensions_at(session, t: np.ndarray) -> np.ndarray:
+def _tensions_at(session: Session, t: FloatArray) -> FloatArray:
     """The last good tension sample at or before each time ``t`` (the first one before it)."""
     sd = session.streams[Stream.TENSION]
     good = np.isfinite(sd.values).all(axis=1) & (sd.flags == 0) if len(sd) else np.zeros(0, bool)
@@ -226,17 +238,18 @@ def _tensions_at(session, t: np.ndarray) -> np.ndarray:
     order = np.argsort(tt, kind="stable")
     tt, vv = tt[order], vv[order]
     i = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 1)
-    return vv[i]
+    latest: FloatArray = vv[i]
+    return latest
 
 
 def estimate_messages(
-    session,
-    est,
+    session: Session,
+    est: Estimates,
     rm: RosMessages,
     options: ExportOptions,
     offset_s: float = 0.0,
     sampler: ShapeSampler | None = None,
-    stats: dict | None = None,
+    stats: dict[str, int] | None = None,
 ) -> list[Iterator[Message]]:
     """Messages of one estimate set (:class:`~bayes_proprio.session.Estimates`): two
     time-ordered iterators, the per-estimate topics and the shape topics.
@@ -256,7 +269,7 @@ def estimate_messages(
     return [_estimate_rows(est, rm, tn), _shape_rows(est, rm, tn, sampler, idx, T, stats)]
 
 
-def _estimate_rows(est, rm: RosMessages, tn: np.ndarray) -> Iterator[Message]:
+def _estimate_rows(est: Estimates, rm: RosMessages, tn: IntArray) -> Iterator[Message]:
     pre = f"/bayes_proprio/{est.name}/"
     n = len(est.t)
     f_idx = [i for i, lab in enumerate(est.labels) if lab.split()[0] in ("Fx", "Fy", "Fz")]
@@ -293,7 +306,17 @@ def _estimate_rows(est, rm: RosMessages, tn: np.ndarray) -> Iterator[Message]:
                 )
 
 
-def _shape_rows(est, rm: RosMessages, tn: np.ndarray, sampler, idx: np.ndarray, T, stats: dict) -> Iterator[Message]:
+def _shape_rows(
+    est: Estimates,
+    rm: RosMessages,
+    tn: IntArray,
+    sampler: ShapeSampler | None,
+    idx: IntArray,
+    T: FloatArray | None,
+    stats: dict[str, int],
+) -> Iterator[Message]:
+    if sampler is None or T is None:  # no shape topics (idx is empty then)
+        return
     pre = f"/bayes_proprio/{est.name}/"
     inc = est.extra.get("in_contact", np.ones(len(est.t), bool)).astype(bool)
     for j, i in enumerate(idx):

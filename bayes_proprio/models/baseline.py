@@ -27,6 +27,7 @@ Proximal-integrated Force Sensing, Algorithm 1.
 from __future__ import annotations
 
 import math
+from collections.abc import Hashable
 from dataclasses import dataclass
 
 import numpy as np
@@ -176,7 +177,7 @@ class Algorithm1:
         self._R_s = np.asarray(model.design.ft_sensor.rotation, float)
         self._ones = np.ones(nc)
         self._warm: ChainSolution | None = None
-        self._warm_batches: dict = {}
+        self._warm_batches: dict[Hashable, ChainBatch] = {}  # warm starts per batch size or search stage
         self._s_prev = float("nan")
 
     # ------------------------------------------------------------------ the cost

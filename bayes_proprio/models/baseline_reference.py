@@ -16,10 +16,13 @@ Proximal-integrated Force Sensing, Algorithm 1.
 
 from __future__ import annotations
 
+from collections.abc import Hashable
+
 import numpy as np
 
+from .._typing import FloatArray
 from ..errors import InputError
-from ..mechanics.chain import ChainSolution
+from ..mechanics.chain import ChainBatch, ChainSolution
 from .baseline import Algorithm1, _Problem
 from .measurement import MeasurementModel
 
@@ -60,7 +63,7 @@ class GridZoomAlgorithm1(Algorithm1):
         m = self.model
         lay = m.layout
 
-        def evaluate(s, slot):
+        def evaluate(s: FloatArray, slot: Hashable) -> tuple[FloatArray, ChainBatch]:
             # each batch starts from the same batch of the previous estimate (a stream changes slowly)
             X = np.repeat(lay.pack(p.force, 0.0, p.eta)[None], len(s), axis=0)
             X[:, lay.s_c] = s

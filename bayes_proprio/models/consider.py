@@ -39,9 +39,12 @@ import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from .._typing import FloatArray
 from ..errors import InputError
 from ..mechanics.chain import ChainBatch, ChainModel, ChainSolution
+from .measurement import MeasurementModel
 
 __all__ = ["DesignConsider", "gls_sensitivity"]
 
@@ -115,7 +118,7 @@ class DesignConsider:
         self._chains = [chain.with_design(x) for x in designs]
 
     @staticmethod
-    def parameter_covariance(model) -> np.ndarray:
+    def parameter_covariance(model: MeasurementModel) -> FloatArray:
         """``C_p`` (n_p, n_p): the offsets'
         (:meth:`~bayes_proprio.models.measurement.MeasurementModel.offset_covariance`),
         then the stiffness and cable-modulus factors' variances (``NoiseModel.model_stiffness_rel``,
@@ -151,8 +154,14 @@ class DesignConsider:
         return None if not np.isfinite(G).all() else G
 
     def measurement_jacobian_batch(
-        self, X: np.ndarray, tensions: np.ndarray, streams: Sequence[str], in_contact: np.ndarray, side: float, nominal
-    ) -> np.ndarray:
+        self,
+        X: FloatArray,
+        tensions: FloatArray,
+        streams: Sequence[str],
+        in_contact: ArrayLike,
+        side: float,
+        nominal: ChainBatch | ChainSolution,
+    ) -> FloatArray:
         """``G`` (B, m, n_p) for states ``X`` (B, dim) with tensions (B, n_cab) [N]; ``nominal``
         is their solution (a ``ChainBatch`` of B rows, or one ``ChainSolution`` for B = 1),
         also the warm start.  NaN where a perturbed solve did not converge."""
@@ -175,11 +184,12 @@ class DesignConsider:
         """After a prediction whose Jacobian is ``diag(gain)`` (dim,)."""
         self.S = self.S * np.asarray(gain, float)[:, None]
 
-    def reset(self, index) -> None:
+    def reset(self, index: int | slice | Sequence[int] | np.ndarray) -> None:
         """Rows of states that restart without memory (e.g. at a contact onset)."""
         self.S[index] = 0.0
 
     def covariance(self, parameter_cov: np.ndarray) -> np.ndarray:
         """``S C_p S^T`` (dim, dim) for the parameters' error covariance ``C_p`` (n_p, n_p)
         (:meth:`parameter_covariance`)."""
-        return self.S @ np.asarray(parameter_cov, float) @ self.S.T
+        cov: FloatArray = self.S @ np.asarray(parameter_cov, float) @ self.S.T
+        return cov

@@ -21,14 +21,16 @@ from the decoupled wrench.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from .._typing import FloatArray
 from ..design import RobotDesign
 from ..errors import InputError, ShapeError
 
 __all__ = ["cable_jacobian", "cable_wrench", "contact_wrench", "decouple", "tare", "weight_wrench"]
 
 
-def _cable_geometry(design: RobotDesign) -> tuple[np.ndarray, np.ndarray]:
+def _cable_geometry(design: RobotDesign) -> tuple[FloatArray, FloatArray]:
     """Exit points (n_cab, 3) [mm] and exit directions (n_cab, 3) in the sensor frame."""
     R, p = design.ft_sensor.rotation, design.ft_sensor.offset
     pts = np.array([[c.offset, 0.0, 0.0] for c in design.cables]) @ R.T + p
@@ -36,7 +38,7 @@ def _cable_geometry(design: RobotDesign) -> tuple[np.ndarray, np.ndarray]:
     return pts, dirs
 
 
-def cable_jacobian(design: RobotDesign) -> np.ndarray:
+def cable_jacobian(design: RobotDesign) -> FloatArray:
     """``dW^in/dT`` (6, n_cab): each cable's unit pull and its moment about the sensor origin.
 
     ``W^in`` is linear in the tensions, so this matrix is all the decoupling needs; it is
@@ -51,10 +53,10 @@ def cable_jacobian(design: RobotDesign) -> np.ndarray:
     return J[1]
 
 
-_JACOBIANS: dict[int, tuple[RobotDesign, np.ndarray]] = {}
+_JACOBIANS: dict[int, tuple[RobotDesign, FloatArray]] = {}
 
 
-def cable_wrench(design: RobotDesign, tensions: np.ndarray) -> np.ndarray:
+def cable_wrench(design: RobotDesign, tensions: ArrayLike) -> FloatArray:
     """The cables' wrench ``W^in`` on the F/T sensor, shape (..., 6) [N, N*mm].
 
     Parameters
@@ -62,17 +64,18 @@ def cable_wrench(design: RobotDesign, tensions: np.ndarray) -> np.ndarray:
     tensions : ndarray, shape (..., n_cab)
         Base tensions [N], as measured.  They are *not* clipped at zero: a slack cable's load
         cell reads zero plus symmetric noise, and clipping that noise would bias the decoupled
-        force (by about 0.4 of the noise's standard deviation per slack cable).
+        force (by ``E[max(0, n)] = sigma / sqrt(2 pi)``, about 0.4 sigma, per slack cable).
     """
     T = np.asarray(tensions, dtype=float)
     if T.shape[-1] != design.n_cables:
         raise ShapeError(f"tensions must have {design.n_cables} columns (one per cable), got shape {T.shape}")
-    return T @ cable_jacobian(design).T
+    w_in: FloatArray = T @ cable_jacobian(design).T
+    return w_in
 
 
 def decouple(
-    design: RobotDesign, wrench: np.ndarray, tensions: np.ndarray, bias: np.ndarray | None = None
-) -> np.ndarray:
+    design: RobotDesign, wrench: ArrayLike, tensions: ArrayLike, bias: ArrayLike | None = None
+) -> FloatArray:
     """Contact wrench ``W^C = W^M - W^in(T) - b``, shape (..., 6) [N, N*mm], sensor frame, from
     measured wrenches (checked: six finite columns; :func:`contact_wrench` computes it).
 
@@ -101,8 +104,8 @@ def decouple(
 
 
 def contact_wrench(
-    design: RobotDesign, wrench: np.ndarray, tensions: np.ndarray, bias: np.ndarray | None = None
-) -> np.ndarray:
+    design: RobotDesign, wrench: FloatArray, tensions: ArrayLike, bias: ArrayLike | None = None
+) -> FloatArray:
     """``W^C = W^M - W^in(T) - b``, shape (..., 6) [N, N*mm]: the decoupling, for wrenches the
     caller has checked or predicted (a chain solve that did not converge gives NaN, which passes
     through); :func:`decouple` checks measured ones first.  ``W^in`` is linear in ``T``
@@ -113,7 +116,7 @@ def contact_wrench(
     return out
 
 
-def tare(design: RobotDesign, wrench: np.ndarray, tensions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def tare(design: RobotDesign, wrench: ArrayLike, tensions: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Bias of the F/T sensor from samples taken in a known pose without contact.
 
     Parameters
@@ -139,11 +142,11 @@ def tare(design: RobotDesign, wrench: np.ndarray, tensions: np.ndarray) -> tuple
 
 def weight_wrench(
     design: RobotDesign,
-    backbone: np.ndarray,
+    backbone: ArrayLike,
     mass_g: float,
-    gravity_dir=(0.0, 0.0, -1.0),
-    reference: np.ndarray | None = None,
-) -> np.ndarray:
+    gravity_dir: ArrayLike = (0.0, 0.0, -1.0),
+    reference: ArrayLike | None = None,
+) -> FloatArray:
     """Wrench of the robot's weight on the sensor for a backbone shape, minus that at ``reference``.
 
     Parameters
@@ -161,7 +164,7 @@ def weight_wrench(
     g = g / np.linalg.norm(g) * mass_g * 9.80665e-3  # N
     R, p = design.ft_sensor.rotation, design.ft_sensor.offset
 
-    def w(pts):
+    def w(pts: ArrayLike) -> FloatArray:
         com = np.asarray(pts, float).mean(axis=0) @ R.T + p
         return np.concatenate([g, np.cross(com, g)])
 

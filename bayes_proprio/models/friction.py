@@ -51,8 +51,10 @@ from typing import Any
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from .._typing import FloatArray
+from ..design import RobotDesign
 from ..errors import InputError
 
 __all__ = ["FRICTION_RULES", "DahlFriction", "FrictionTurnover", "dahl"]
@@ -61,7 +63,7 @@ __all__ = ["FRICTION_RULES", "DahlFriction", "FrictionTurnover", "dahl"]
 FRICTION_RULES = ("dahl", "sign")
 
 
-def dahl(z0, dx, length):
+def dahl(z0: ArrayLike, dx: ArrayLike, length: ArrayLike) -> FloatArray:
     """Exact integral of Dahl's law ``dz/dx = (1 - z sign(dx)) / length`` over a monotone slide.
 
     Parameters
@@ -76,7 +78,8 @@ def dahl(z0, dx, length):
     """
     z0, dx, length = np.broadcast_arrays(np.asarray(z0, float), np.asarray(dx, float), np.asarray(length, float))
     s = np.sign(dx)
-    return s - (s - z0) * np.exp(-np.abs(dx) / length)
+    z: FloatArray = s - (s - z0) * np.exp(-np.abs(dx) / length)
+    return z
 
 
 @njit(cache=True)
@@ -141,8 +144,8 @@ class FrictionTurnover:
     """
 
     rule: str = "dahl"
-    presliding_mm: tuple = (0.05, 0.05)
-    compliance_mm_per_n: tuple = (0.0, 0.0)
+    presliding_mm: tuple[float, ...] = (0.05, 0.05)
+    compliance_mm_per_n: tuple[float, ...] = (0.0, 0.0)
     n_zones: int = 3
     deadband_mm: float = 1e-3
 
@@ -172,7 +175,7 @@ class FrictionTurnover:
         object.__setattr__(self, "compliance_mm_per_n", tuple(float(v) for v in c))
 
     @classmethod
-    def from_design(cls, design, rule: str = "dahl", **changes: Any) -> FrictionTurnover:
+    def from_design(cls, design: RobotDesign, rule: str = "dahl", **changes: Any) -> FrictionTurnover:
         """The design's ``presliding`` per cable and the free cable's compliance
         ``L_os / (E_c A_c)`` [mm/N] (``A_c = pi d^2 / 4``)."""
         xps = tuple(float(getattr(c, "presliding", 0.05)) for c in design.cables)
@@ -181,14 +184,15 @@ class FrictionTurnover:
         kw.update(changes)
         return cls(**kw)
 
-    def zone_lengths(self, reversal_tension) -> np.ndarray:
+    def zone_lengths(self, reversal_tension: ArrayLike) -> FloatArray:
         """``l_j`` (n_cab, n_zones) [mm] for the tensions at the last reversal (n_cab,) [N]."""
         T = np.maximum(np.asarray(reversal_tension, float), 0.0)
         j = (2.0 * np.arange(self.n_zones) + 1.0) / self.n_zones
-        return (
+        lengths: FloatArray = (
             np.asarray(self.presliding_mm)[:, None]
             + np.asarray(self.compliance_mm_per_n)[:, None] * T[:, None] * j[None, :]
         )
+        return lengths
 
 
 class DahlFriction:

@@ -21,11 +21,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from .._typing import FloatArray, IntArray
 from ..errors import InputError, ShapeError
-from ..mechanics.chain import ChainBatch, ChainModel
+from ..mechanics.chain import ChainBatch, ChainModel, ChainSolution
 from .decoupling import cable_jacobian
 from .sensors import ENCODER, MLP_10LB_TENSION, NANO17
 from .state import StateLayout
@@ -34,6 +37,14 @@ __all__ = ["MeasurementModel", "NoiseModel", "STREAMS"]
 
 #: Measurement blocks and their widths (n = number of cables).
 STREAMS = ("displacement", "force", "moment")
+
+#: A warm start of the chain solves (as :meth:`ChainModel.solve_force_arrays` takes it).
+_Warm: TypeAlias = "ChainBatch | ChainSolution | ArrayLike | None"
+#: The noise cache's key: the blocks (None: all of them), the F/T and encoder sample counts.
+_NoiseKey: TypeAlias = tuple[tuple[str, ...] | None, int, int]
+#: Sensor and constant model-error covariances, the selected rows, whether the displacement
+#: block is present and where the moment block starts (-1: absent).
+_NoiseBlocks: TypeAlias = tuple[FloatArray, FloatArray, IntArray, bool, int]
 
 
 @dataclass(frozen=True)
@@ -124,8 +135,8 @@ class MeasurementModel:
         self._p = self.design.ft_sensor.offset
         self._J_T = cable_jacobian(self.design)  # d W^in / d T, (6, n_cab)
         self._steps = np.concatenate([[1e-3] * 3, [1e-2], [1e-3] * chain.n_cables])
-        self._noise_cache: dict = {}
-        self._white_cache: tuple | None = None  # (key, sensitivity array, white covariance)
+        self._noise_cache: dict[_NoiseKey, _NoiseBlocks] = {}
+        self._white_cache: tuple[_NoiseKey, FloatArray | None, FloatArray] | None = None  # (key, sensitivity, white)
         self._offsets = np.abs([c.offset for c in self.design.cables])
         self.offset_std = (
             self.noise_model.model_offset_rel * self._offsets
@@ -134,7 +145,7 @@ class MeasurementModel:
         )
         self._default_sens = np.diag([c.unloaded_length / c.axial_stiffness for c in self.design.cables])
         self._offset_cov: np.ndarray | None = None
-        self._block_rows: dict[tuple, np.ndarray] = {}
+        self._block_rows: dict[tuple[str, ...], IntArray] = {}
 
     def offset_covariance(self) -> np.ndarray:
         """Covariance (n_cab, n_cab) [mm^2] of the offsets' error: one common relative error of
@@ -181,7 +192,7 @@ class MeasurementModel:
         X: np.ndarray,
         tensions: np.ndarray,
         in_contact: bool | np.ndarray = True,
-        warm=None,
+        warm: _Warm = None,
         shift_warm: bool = False,
     ) -> ChainBatch:
         """Chain solves for the states ``X`` (B, dim) with the measured ``tensions`` (n_cab,) or
@@ -220,7 +231,7 @@ class MeasurementModel:
         tensions: np.ndarray,
         streams: Sequence[str] | None = None,
         in_contact: bool | np.ndarray = True,
-        warm=None,
+        warm: _Warm = None,
         shift_warm: bool = False,
     ) -> tuple[np.ndarray, ChainBatch]:
         """``h(X)`` for a batch of states, shape (B, m); also returns the chain solutions.
@@ -241,7 +252,7 @@ class MeasurementModel:
         tensions: np.ndarray,
         streams: Sequence[str] | None = None,
         in_contact: bool = True,
-        warm=None,
+        warm: _Warm = None,
         shift_warm: bool = False,
     ) -> tuple[np.ndarray, np.ndarray, ChainBatch]:
         """``h(x)`` (m,) and its Jacobian ``dh/dx`` (m, dim) by forward differences in one batch.
@@ -275,7 +286,7 @@ class MeasurementModel:
         X: np.ndarray,
         tensions: np.ndarray,
         in_contact: np.ndarray,
-        warm=None,
+        warm: _Warm = None,
     ) -> tuple[np.ndarray, np.ndarray, ChainBatch]:
         """:meth:`jacobian` of ``N`` states at once, every block, in one batched chain solve.
 
@@ -389,7 +400,7 @@ class MeasurementModel:
                 var += float(np.maximum(tensions, 0) @ self.offset_std) ** 2
             if force is not None:
                 f = np.asarray(force, float)
-                var += nm.model_contact_position_std**2 * float(f @ f)  # |F|^2 (np.linalg.norm: 20 us)
+                var += nm.model_contact_position_std**2 * float(f @ f)  # |F|^2, cheaper than np.linalg.norm
             extra[j_moment : j_moment + 3] = var
         M = model.copy()
         M.flat[:: len(sel) + 1] += extra
@@ -408,9 +419,10 @@ class MeasurementModel:
         G = np.empty((nc + 6, nc))
         G[:nc] = self._default_sens if displacement_per_tension is None else displacement_per_tension
         G[nc:] = self._J_T
-        return G[rows]
+        gain: FloatArray = G[rows]
+        return gain
 
-    def _noise_blocks(self, streams: tuple[str, ...], n_ft: int, n_encoder: int):
+    def _noise_blocks(self, streams: tuple[str, ...], n_ft: int, n_encoder: int) -> _NoiseBlocks:
         """The parts of :meth:`noise` fixed by the blocks and the sample counts: sensor and
         constant model-error covariances, the selected rows, and where the blocks start."""
         nm = self.noise_model
@@ -449,8 +461,10 @@ class MeasurementModel:
         b = self.chain.solve_force_batch(
             T, X[:, lay.force], X[:, lay.s_c], X[:, lay.eta], in_contact, self.side, batch[row]
         )
-        return (b.displacements - batch.displacements[row]).T / step
+        sensitivity: FloatArray = (b.displacements - batch.displacements[row]).T / step
+        return sensitivity
 
     def contact_force_sensor(self, x: np.ndarray) -> np.ndarray:
         """The state's contact force in the sensor frame [N]."""
-        return np.asarray(x)[..., self.layout.force] @ self._R.T
+        f_sensor: FloatArray = np.asarray(x)[..., self.layout.force] @ self._R.T
+        return f_sensor

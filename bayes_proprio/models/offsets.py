@@ -55,6 +55,7 @@ from collections import deque
 
 import numpy as np
 
+from .._typing import FloatArray
 from ..design import RobotDesign
 from ..errors import InputError, ShapeError
 from .decoupling import cable_jacobian
@@ -173,7 +174,8 @@ class OffsetSelfCalibration:
         if not (np.isfinite(holdoff_s) and holdoff_s >= 0):
             raise InputError(f"holdoff_s = {holdoff_s!r} must be a time >= 0 [s]")
         self.holdoff_s = float(holdoff_s)
-        self._pending: deque = deque()
+        # blocks waiting out the hold-off: (t [s], moment, tensions, n_ft, n_tension, force or None)
+        self._pending: deque[tuple[float, FloatArray, FloatArray, int, int, FloatArray | None]] = deque()
         if bias_std is not None and not (np.isfinite(bias_std) and bias_std > 0):
             raise InputError(f"bias_std = {bias_std!r} must be a positive moment [N*mm], or None for no bias term")
         self.bias_std = None if bias_std is None else float(bias_std)
@@ -314,7 +316,7 @@ class OffsetSelfCalibration:
         ``excitation_min``; the others keep their prior."""
         return self.excitation >= self.excitation_min
 
-    def _solve(self) -> tuple[np.ndarray, np.ndarray]:
+    def _solve(self) -> tuple[FloatArray, FloatArray]:
         """Posterior mean and covariance of the unknowns (offset errors, bias), the cables that are
         not identified held at their prior (mean 0, prior variance, uncorrelated)."""
         keep = np.concatenate([self.identified, np.ones(self._nb, bool)])
@@ -328,7 +330,7 @@ class OffsetSelfCalibration:
         return mean, cov
 
     @property
-    def delta(self) -> np.ndarray:
+    def delta(self) -> FloatArray:
         """Posterior mean of the offsets' errors (n_cab,) [mm]."""
         return self._solve()[0][: self.design.n_cables]
 
@@ -357,19 +359,24 @@ class OffsetSelfCalibration:
     @property
     def force_bias_cov(self) -> np.ndarray | None:
         """Posterior covariance of the force bias (3, 3) [N^2] (None without the term)."""
-        return None if self.force_bias_std is None else np.linalg.inv(self._f_info)
+        if self.force_bias_std is None:
+            return None
+        cov: np.ndarray = np.linalg.inv(self._f_info)
+        return cov
 
     @property
-    def std(self) -> np.ndarray:
+    def std(self) -> FloatArray:
         """Posterior standard deviation of every offset (n_cab,) [mm], at least ``floor_rel`` of it
         (the prior's for a cable not :attr:`identified`)."""
         n = self.design.n_cables
-        return np.sqrt(np.maximum(np.diag(self._solve()[1])[:n], self._floor_var))
+        sd: FloatArray = np.sqrt(np.maximum(np.diag(self._solve()[1])[:n], self._floor_var))
+        return sd
 
     @property
-    def offsets(self) -> np.ndarray:
+    def offsets(self) -> FloatArray:
         """The calibrated offsets (n_cab,) [mm]."""
-        return self._d + self.delta
+        d: FloatArray = self._d + self.delta
+        return d
 
     def calibrated_design(self) -> RobotDesign:
         """The nominal design with the calibrated offsets."""

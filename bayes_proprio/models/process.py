@@ -29,6 +29,7 @@ the filtering (``K`` = 0.07 at 0.1 N/sqrt(s)), and its interval stays conservati
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,7 +57,7 @@ class RegimeRandomWalk:
         init=False, repr=False, compare=False
     )
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         sf = np.asarray(self.sigma_force, float)
         if sf.shape not in ((), (3,)) or not (np.isfinite(sf).all() and (sf > 0).all()):
             raise InputError(
@@ -66,15 +67,16 @@ class RegimeRandomWalk:
         object.__setattr__(self, "_q_force", np.broadcast_to(sf**2, (3,)).copy())
         object.__setattr__(self, "_last", (None, None))  # the last regime and its parts (hot path)
 
-    def _parts(self, regime: Regime):
+    def _parts(self, regime: Regime) -> tuple[IntArray, FloatArray, BoolArray]:
         """State indices of the pinned ``eta`` and their targets, and the stuck cables' mask (a
         regime is an immutable object, reused while it does not change: one entry suffices)."""
         last, parts = self._last
-        if regime is not last:
-            pin = regime.pinned_eta()
-            pinned = np.flatnonzero(np.isfinite(pin))
-            parts = (4 + pinned, pin[pinned], regime.code() == 0)  # 0: CableRegime.STUCK
-            object.__setattr__(self, "_last", (regime, parts))
+        if regime is last and parts is not None:
+            return parts
+        pin = regime.pinned_eta()
+        pinned = np.flatnonzero(np.isfinite(pin))
+        parts = (4 + pinned, pin[pinned], regime.code() == 0)  # 0: CableRegime.STUCK
+        object.__setattr__(self, "_last", (regime, parts))
         return parts
 
     def Q(self, dt: float, regime: Regime) -> np.ndarray:
@@ -90,7 +92,7 @@ class RegimeRandomWalk:
         return q
 
     def _pin_weight(self, dt: float) -> float:
-        return 1.0 - np.exp(-dt / self.pin_time_s)
+        return 1.0 - math.exp(-dt / self.pin_time_s)
 
     def error_gain(self, dt: float, regime: Regime, in_contact: bool) -> np.ndarray:
         """Diagonal (dim,) of :meth:`predict`'s Jacobian ``d x_pred / d x``: 1 for a random walk,
@@ -119,7 +121,9 @@ class RegimeRandomWalk:
             x[lay.s_c] = lay.length / 2.0
         return lay.clip(x)
 
-    def predict(self, x: np.ndarray, P: np.ndarray, dt: float, regime: Regime, in_contact: bool):
+    def predict(
+        self, x: FloatArray, P: FloatArray, dt: float, regime: Regime, in_contact: bool
+    ) -> tuple[FloatArray, FloatArray]:
         """Mean (:meth:`predict_mean`) and covariance after ``dt``: random walk, then pinning and
         the no-contact reset."""
         lay = self.layout

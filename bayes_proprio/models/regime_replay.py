@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import NDArray
 
+from .._typing import FloatArray, IntArray
 from ..errors import InputError, ShapeError
 from .regime import CableRegime, ContactMode, Regime, RegimeDetector
 
@@ -40,7 +42,23 @@ _STUCK, _IN, _OUT, _SLACK = (
 
 
 @njit(cache=True)
-def _replay(tT, TV, tE, EV, jE, jK, eK, window, slide, slack, dahl, xps, comp, nz, half_band):  # pragma: no cover
+def _replay(  # pragma: no cover
+    tT: FloatArray,
+    TV: FloatArray,
+    tE: FloatArray,
+    EV: FloatArray,
+    jE: IntArray,
+    jK: IntArray,
+    eK: IntArray,
+    window: float,
+    slide: float,
+    slack: float,
+    dahl: bool,
+    xps: FloatArray,
+    comp: FloatArray,
+    nz: int,
+    half_band: float,
+) -> tuple[NDArray[np.int8], FloatArray]:
     """Cable states (K, n) int8 and the zones' states (K, n, nz) at each keyframe (compiled)."""
     K = jK.shape[0]
     n = TV.shape[1]
@@ -115,7 +133,9 @@ def _replay(tT, TV, tE, EV, jE, jK, eK, window, slide, slack, dahl, xps, comp, n
 
 
 @njit(cache=True)
-def _tension(T, tension, Tf, state, slack):  # pragma: no cover
+def _tension(  # pragma: no cover
+    T: FloatArray, tension: FloatArray, Tf: FloatArray, state: NDArray[np.int8], slack: float
+) -> None:
     """One tension sample (the streaming :meth:`RegimeDetector.update_tension`)."""
     n = T.shape[0]
     finite = True

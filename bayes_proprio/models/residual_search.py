@@ -66,7 +66,8 @@ def quadratic_residual_minimum(s: Sequence[float], R: np.ndarray, lo: float, hi:
     W = np.array([[0.0, 1.0, 0.0], [-h2 * q0, -1.0 / h0 - 1.0 / h2, -h0 * q2], [q0, -q0 - q2, q2]])
     abc = W @ R
     G = abc @ abc.T  # Gram matrix of a, b, c
-    (aa, ab, ac), (_, bb, bc), (_, _, cc) = G.tolist()
+    gram: list[list[float]] = G.tolist()
+    (aa, ab, ac), (_, bb, bc), (_, _, cc) = gram
     # J(t) = aa + 2 ab t + (bb + 2 ac) t^2 + 2 bc t^3 + cc t^4
     k1, k2, k3, k4 = 2.0 * ab, bb + 2.0 * ac, 2.0 * bc, cc
     tlo, thi = lo - x1, hi - x1

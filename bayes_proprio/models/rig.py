@@ -219,7 +219,8 @@ class RigConventions:
         shift = {Stream.WRENCH: self.wrench_shift, Stream.DISPLACEMENT: self.displacement_shift}.get(stream)
         if shift is None or not np.any(shift):
             return values
-        return np.asarray(values, float) + shift
+        shifted: np.ndarray = np.asarray(values, float) + shift
+        return shifted
 
     def applied_to(self, session: Any) -> Any:
         """A copy of a read session (:class:`~bayes_proprio.session.Session`) whose wrench and
@@ -268,4 +269,5 @@ def session_gravity(calibration: Mapping[str, Any] | None, where: str = "session
     mag = float(cal.get("g", STANDARD_GRAVITY))
     if not (np.isfinite(mag) and mag >= 0):
         raise InputError(f"{where}: calibration_json.g = {cal.get('g')!r} must be a magnitude >= 0 [m/s^2]")
-    return d / norm * mag
+    g_dir: np.ndarray = d / norm * mag
+    return g_dir

@@ -15,6 +15,7 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -156,7 +157,7 @@ class SensorSpec:
             )
         return sizes.pop() if sizes else None
 
-    def replace(self, **changes) -> SensorSpec:
+    def replace(self, **changes: Any) -> SensorSpec:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
