@@ -30,6 +30,7 @@ class ProgressBar(Protocol[_T_co]):
 
     def close(self) -> None: ...
 
+
 _enabled: bool | None = None  # None: as the environment says
 
 
@@ -48,9 +49,7 @@ def enabled() -> bool:
 
 
 @overload
-def bar(
-    iterable: Iterable[_T], desc: str | None = None, total: float | None = None, **kw: Any
-) -> ProgressBar[_T]: ...
+def bar(iterable: Iterable[_T], desc: str | None = None, total: float | None = None, **kw: Any) -> ProgressBar[_T]: ...
 
 
 @overload

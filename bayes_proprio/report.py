@@ -24,11 +24,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
 from scipy import stats  # noqa: E402
 
 from . import GRAM_FORCE_N  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
-
 from .models.regime import CableRegime  # noqa: E402
 
 if TYPE_CHECKING:

@@ -187,9 +187,9 @@ for k, lab in enumerate(["Fx [g]", "Fy [g]", "Fz [g]", "s_c [mm]"]):
 # clipped the tension cells' zero-mean noise on it at 0 N (reading negative tensions as slack),
 # the clipped noise's mean ``sigma_T / sqrt(2 pi)`` (8 mN for 0.02 N) would be removed from the
 # measured wrench as if it were a cable's pull - a bias in ``F_z`` that no averaging removes
-# and no bound on the noise covers.  The decoupling now uses the tensions as measured; the
-# check below computes the bias clipping would cause and compares it with the measured mean
-# error.
+# and no bound on the noise covers.  The decoupling uses the tensions as measured (it does not
+# clip them); the check below computes the bias clipping would cause and compares it with the
+# measured mean error.
 
 # %%
 from bayes_proprio.models.decoupling import cable_jacobian

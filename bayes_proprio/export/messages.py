@@ -129,7 +129,9 @@ class RosMessages:
         sec, nsec = divmod(int(t_ns), 1_000_000_000)
         return self._Header(stamp=self._Time(sec=sec, nanosec=nsec), frame_id=frame)
 
-    def pose(self, p_m: Sequence[float] | FloatArray, q_wxyz: Sequence[float] | FloatArray = (1.0, 0.0, 0.0, 0.0)) -> RosMsg:
+    def pose(
+        self, p_m: Sequence[float] | FloatArray, q_wxyz: Sequence[float] | FloatArray = (1.0, 0.0, 0.0, 0.0)
+    ) -> RosMsg:
         return self._Pose(
             position=self._Pt(x=float(p_m[0]), y=float(p_m[1]), z=float(p_m[2])),
             orientation=self._Q(x=float(q_wxyz[1]), y=float(q_wxyz[2]), z=float(q_wxyz[3]), w=float(q_wxyz[0])),

@@ -7,8 +7,8 @@ tolerance (1e-7) are the grid-and-zoom search's.  The grid over ``[0, L]`` is so
 ``zoom`` points over their bracket (one batch per round; each round halves the spacing), and a
 parabola through the best zoomed point and its neighbours gives the final point, kept when its
 cost is lower.  With the defaults that is 33 chain solves in four batched calls per estimate,
-against two calls and about 16 solves for :class:`~.baseline.Algorithm1`'s model steps in a
-stream; the tests compare the two estimators and ``bench baseline`` times them.
+against the two calls of :class:`~.baseline.Algorithm1`'s model steps in a stream; the tests
+compare the two estimators and ``bench baseline`` counts their solves and times them.
 
 Reference: Zhang et al., Cable-driven Continuum Robotics: Proprioception via
 Proximal-integrated Force Sensing, Algorithm 1.

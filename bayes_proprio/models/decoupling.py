@@ -73,9 +73,7 @@ def cable_wrench(design: RobotDesign, tensions: ArrayLike) -> FloatArray:
     return w_in
 
 
-def decouple(
-    design: RobotDesign, wrench: ArrayLike, tensions: ArrayLike, bias: ArrayLike | None = None
-) -> FloatArray:
+def decouple(design: RobotDesign, wrench: ArrayLike, tensions: ArrayLike, bias: ArrayLike | None = None) -> FloatArray:
     """Contact wrench ``W^C = W^M - W^in(T) - b``, shape (..., 6) [N, N*mm], sensor frame, from
     measured wrenches (checked: six finite columns; :func:`contact_wrench` computes it).
 

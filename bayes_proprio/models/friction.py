@@ -32,8 +32,8 @@ proximal) gets
 so the zones' mean length is ``x_ps + c T_r`` and the proximal zone turns first.  ``x_ps`` is
 the contact's own pre-sliding length (the cable's ``presliding`` in the design TOML, default
 0.05 mm: tens of microns for steel wire on a metal channel, Dahl 1968 and Al-Bender et al. 2004
-report pre-sliding displacements of 1-100 um).  Both were fixed from physics before any
-estimator error was looked at; ``docs/friction.md`` compares the law with the exact chain
+report pre-sliding displacements of 1-100 um).  Both come from physics, not from a fit to
+estimator errors; ``docs/friction.md`` compares the law with the exact chain
 (:mod:`bayes_proprio.physics`), whose per-edge turnover it summarises.  Calibration may fit
 ``x_ps`` and ``c`` (:class:`FrictionTurnover` takes both per cable).
 

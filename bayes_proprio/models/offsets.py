@@ -36,9 +36,7 @@ information-weighted mean of the blocks' forces under a Gaussian prior ``N(0, fo
 alongside the moment regression and applied with it (:attr:`force_bias`).  The estimators give a
 block's force only when the encoders have been still (:func:`cables_still`): the decoupling pairs
 an F/T block with the latest tension sample, and while a tension ramps at a few N/s the pair's
-fraction of a millisecond apart reads as a force of a few mN, which is not a bias (on the
-synthetic free bend of the tests, -2 to -6 mN in F_z while the cable is pulled, 0.3 mN once it
-holds).
+fraction of a millisecond apart reads as a force of a few mN, which is not a bias.
 The estimators apply the bias once it is settled (:attr:`settled_force_bias`: every axis's
 posterior sd at most ``force_bias_settle`` [N]); a bias from a handful of blocks would shift the
 contact test by a good part of a block's noise.

@@ -19,12 +19,12 @@ Why the lateral force walks faster than the axial one (``sigma_force = (0.5, 0.5
 For a random walk with intensity ``q`` per update against a measurement of variance ``r``, the
 steady-state gain ``K`` solves ``K^2 / (1 - K) = q / r``; when the true force holds still the
 error variance is ``K r / (2 - K)`` while the filter reports ``K r``, so the 95% interval covers
-more than 95% (sd ratio ``1/sqrt(2 - K)``; ``docs/filters.md``).  The F/T measures ``F_x, F_y``
-directly (``r`` = (3.1 mN)^2 per update at 1.6 kHz): at 0.5 N/sqrt(s) ``K`` = 0.95, the filter
-follows the sensor and its interval is the sensor's (ratio 0.97, about 1 mN more error).
-``F_z`` carries the tension noise of every cable through the decoupling ((34 mN)^2): it needs
-the filtering (``K`` = 0.07 at 0.1 N/sqrt(s)), and its interval stays conservative (ratio
-0.72).  A scalar ``sigma_force`` applies to all three axes.
+more than 95% (sd ratio ``1/sqrt(2 - K)``).  The F/T measures ``F_x, F_y`` directly and with
+little noise: a fast walk gives ``K`` near 1, the filter follows the sensor and its interval is
+the sensor's (ratio near 1).  ``F_z`` carries the tension noise of every cable through the
+decoupling: it needs the filtering (a small ``K``), and its interval stays conservative (ratio
+towards ``1/sqrt(2)``).  ``docs/filters.md`` gives the gains and ratios for the presets'
+sensors.  A scalar ``sigma_force`` applies to all three axes.
 """
 
 from __future__ import annotations
