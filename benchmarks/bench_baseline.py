@@ -147,7 +147,8 @@ def profile(design, quick: bool) -> dict:
             count["iterations"] += int(b.iterations.sum())
             return b
 
-        chain.solve_force_arrays = counted  # the instance's attribute; the class is untouched
+        # the instance's attribute; the class is untouched (mypy: a method is not assignable)
+        chain.solve_force_arrays = counted  # type: ignore[method-assign]
         # without the profiler: CPU time per estimate, and the part inside the chain calls
         t0 = time.process_time()
         for i in range(1, len(T)):
@@ -161,14 +162,15 @@ def profile(design, quick: bool) -> dict:
         pr.disable()
         del chain.solve_force_arrays
         st = pstats.Stats(pr)
-        total = sum(v[2] for v in st.stats.values())
+        raw = st.stats  # type: ignore[attr-defined]  # pstats' documented table, missing from typeshed
+        total = sum(v[2] for v in raw.values())
         shares = dict.fromkeys(GROUPS, 0.0)
         shares["numpy_and_other"] = 0.0
-        for (fname, _, _), (_, _, tt, _, callers) in st.stats.items():
+        for (fname, _, _), (_, _, tt, _, callers) in raw.items():
             group = next((g for g, keys in GROUPS.items() if any(k in fname for k in keys)), None)
             if group is None:
                 # numpy and builtins: charge the caller that made the call
-                by = {}
+                by: dict[str, float] = {}
                 for (cf, _, _), cv in callers.items():
                     g = next((g for g, keys in GROUPS.items() if any(k in cf for k in keys)), "numpy_and_other")
                     by[g] = by.get(g, 0.0) + cv[2]

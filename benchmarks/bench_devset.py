@@ -55,7 +55,7 @@ from bayes_proprio.metrics import Truth
 from bayes_proprio.models.measurement import NoiseModel
 from bayes_proprio.models.rig import RigConventions
 from bayes_proprio.montecarlo import estimator_series, score
-from bayes_proprio.samples import Sample, Stream
+from bayes_proprio.samples import Sample, SampleFlag, Stream
 
 from ._common import emit, machine
 
@@ -123,7 +123,7 @@ def rig_samples(session, design) -> tuple[list[Sample], dict]:
     for st in (Stream.WRENCH, Stream.TENSION, Stream.DISPLACEMENT):
         r = session.streams[st]
         v = rig.shifted(st, r.values)
-        out += [Sample(st, float(t), x, int(f), int(q)) for t, x, f, q in zip(r.t, v, r.flags, r.seq)]
+        out += [Sample(st, float(t), x, SampleFlag(int(f)), int(q)) for t, x, f, q in zip(r.t, v, r.flags, r.seq)]
     out.sort(key=lambda s: s.t)
     return out, {
         "ft_bias": (-rig.wrench_shift).round(6).tolist(),
@@ -204,7 +204,7 @@ def evaluate_session(
     nm = matched_noise(sensors) if noise == "matched" else None
     out: dict = {
         "_conventions": applied,
-        "_duration_s": float(ses.truth.t[-1]),
+        "_duration_s": float(truth.t[-1]),
         "_motion_end_s": t_still - STILL_AFTER_S,
     }
     for est in estimators:

@@ -222,13 +222,11 @@ def run(quick: bool = False) -> dict:
     repeats = 1 if quick else 5
     from bayes_proprio.progress import bar
 
-    chain = None
     for kind in bar(("ukf", "ekf"), desc="bench filter", unit="filter"):  # between timed runs only
         f, warm = _filter_figures(design, kind, samples, repeats)
         fig.update(f)
-        chain = warm.chain
     fig["margin_vs_1600hz"] = min(fig["ukf_per_s"], fig["ukf_free_per_s"]) / TENSION_RATE_HZ
-    mm = MeasurementModel(chain, side=-1.0)
+    mm = MeasurementModel(warm.chain, side=-1.0)  # the last timed filter's warmed-up chain
     idx, wc = _contact_states(design, truth)
     fig["baseline_per_s"] = _baseline_rate(mm, truth, idx, wc, 20 if quick else 200)
     fig["reference_ukf_per_s"] = _reference_rate(mm, truth, idx, wc, 5 if quick else 60, 1 if quick else 3)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -105,7 +106,7 @@ def run(quick: bool = False, preset: str = "ncr_3p5mm") -> dict:
     disp_stream()
     batch_stream()
     batch_sigma()  # noqa: E702
-    figures = {
+    figures: dict[str, Any] = {
         "preset": preset,
         "elements": model.n_elements,
         "force_mode_per_s": rate(force_stream, min_time),

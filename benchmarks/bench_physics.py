@@ -41,13 +41,13 @@ def session(rate_hz: float = 100.0, duration_s: float = 15.0):
     )
     loads = []
     for tk in t:
-        ld = []
+        ld: list[HangingWeight | BodyLoad | PointObstacle] = []
         if 3.0 <= tk < 7.0:
             ld.append(HangingWeight(16.5, 15.0))
         if 8.0 <= tk < 10.0:
-            ld.append(BodyLoad(7.5, [-25.0 * G * min(1.0, (tk - 8.0) / 0.5), 0.0, 0.0]))
+            ld.append(BodyLoad(7.5, np.array([-25.0 * G * min(1.0, (tk - 8.0) / 0.5), 0.0, 0.0])))
         if 10.5 <= tk < 13.0:
-            ld.append(PointObstacle([9.5, 0.0, 17.5], 2.0))
+            ld.append(PointObstacle(np.array([9.5, 0.0, 17.5]), 2.0))
         loads.append(ld)
     return t, d, loads
 

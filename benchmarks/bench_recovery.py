@@ -47,6 +47,7 @@ def _run(samples, design, amp: float):
 def run(quick: bool) -> dict:
     from bayes_proprio.design import loads_design
     from bayes_proprio.drivers.replay import ReplayDriver
+    from bayes_proprio.errors import SessionError
     from bayes_proprio.session import read_session
     from bayes_proprio.twin import load_scenario, simulate
 
@@ -60,7 +61,10 @@ def run(quick: bool) -> dict:
     R = design.ft_sensor.rotation
     clean, _ = _run(samples, design, 0.0)
     t = clean[:, 0]
-    truth = np.array([np.interp(t, ses.truth.t, (ses.truth.contact_force @ R)[:, k]) for k in range(3)]).T
+    tr = ses.truth
+    if tr is None:
+        raise SessionError(f"{p}: the simulated weight_steps session holds no ground truth; re-run the benchmark")
+    truth = np.array([np.interp(t, tr.t, (tr.contact_force @ R)[:, k]) for k in range(3)]).T
     err_c = np.linalg.norm(clean[:, 1:4] - truth, axis=1)
     out = {}
     for amp in (50.0,) if quick else (5.0, 50.0, 1e6):

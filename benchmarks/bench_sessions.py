@@ -14,6 +14,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -58,7 +59,7 @@ def run(quick: bool = False) -> dict:
     if n_read != n_samples:
         raise RuntimeError(f"read back {n_read} samples of {n_samples} written")
     scale = 60.0 / duration
-    fig = {
+    fig: dict[str, Any] = {
         "duration_s": duration,
         "quick": quick,
         "machine": machine(),

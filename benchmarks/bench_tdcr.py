@@ -95,7 +95,7 @@ def elastica_table() -> dict:
 def conventions_table() -> dict:
     d = load_preset("rao2021_tdcr")
     full, inpl = ChainModel(d, max_iterations=200), ChainModel(d, disk_normal="in_plane", max_iterations=200)
-    rows = [
+    rows: list[tuple[str, list[float], list[float]]] = [
         ("seg1 2 N", [2.0, 0, 0, 0], [0, 0, 0]),
         ("both 4 N", [4.0, 0, 4.0, 0], [0, 0, 0]),
         ("both 4 N, F_z -0.1 N", [4.0, 0, 4.0, 0], [0, 0, -0.1]),

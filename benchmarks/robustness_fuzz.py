@@ -256,7 +256,7 @@ def run_cases(kind: str, start: int, stop: int, seed: int, report: Callable[[int
         for i in range(start, stop):
             rng = random.Random(f"{seed}:{kind}:{i}")
             try:
-                out = tg.session(rng, src, ref) if kind == "session" else getattr(tg, kind)(rng)
+                out = tg.session(rng, src, ref) if src is not None and ref is not None else getattr(tg, kind)(rng)
             except Exception as exc:  # noqa: BLE001 - a crash is what we count
                 out = f"crash:{type(exc).__name__}"
             report(i, out)

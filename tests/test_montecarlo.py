@@ -64,6 +64,7 @@ def test_serial_equals_process_pool_equals_dask(serial, pooled):
     assert not first.same_metrics(other)
 
 
+@pytest.mark.slow
 def test_runs_are_distinct_and_scored(serial):
     assert [r.index for r in serial.runs] == [0, 1, 2]
     assert len({r.seed for r in serial.runs}) == 3
@@ -91,6 +92,7 @@ def test_runs_are_distinct_and_scored(serial):
     assert s["n_runs"] == 3 and "ukf" in s and s["settings"]["scenario"] == "tip_load"
 
 
+@pytest.mark.slow
 def test_keep_series_and_over_runs(serial):
     ser = serial.series("ukf")
     assert len(ser) == 3

@@ -49,6 +49,7 @@ def test_on_time_samples_are_never_aggregated(ncr, ncr_model, stream):
     assert est.counters.max_lag_s == pytest.approx(0.0, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_late_samples_are_aggregated_counted_and_the_estimate_goes_on(ncr, ncr_model, stream):
     """From 0.6 s to 0.7 s the samples arrive 5 ms late (> max_lag 1 ms): those tension
     samples' updates merge into later ones (counted once as a fall-behind), every F/T sample

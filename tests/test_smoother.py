@@ -273,6 +273,7 @@ def _errors(t, mean, std, tip, tip_sd, truth, late):
     return F_err.mean(), s_err.mean(), np.nanmean(tip_err), cover
 
 
+@pytest.mark.slow
 def test_smoother_errors_are_no_larger_than_the_ukfs_and_its_bounds_cover_the_truth(smoothed, ukf, session):
     _, truth = session
     r = smoothed
@@ -298,6 +299,7 @@ def test_smoother_errors_are_no_larger_than_the_ukfs_and_its_bounds_cover_the_tr
     assert r.std[r.t > 2.2, :4].mean(axis=0).sum() <= s_u[late_u, :4].mean(axis=0).sum()
 
 
+@pytest.mark.slow
 def test_shape_bounds_agree_between_propagation_methods(smoother, smoothed, session):
     r = smoothed
     idx = np.r_[40:45, 200:205]  # free bending and in contact
@@ -358,6 +360,7 @@ def test_chain_solve_failures_are_reported_in_the_status(ncr, short, monkeypatch
     assert np.all(np.isfinite(res.mean))
 
 
+@pytest.mark.slow
 def test_isam2_linearisations_are_batched_before_its_updates(smoothed):
     """Every new factor's Jacobian and every relinearisation iSAM2 decides on is solved in the
     batch before its update (iSAM2's threshold test replayed): GTSAM's own linearize calls find
