@@ -346,6 +346,7 @@ def test_data_that_cannot_identify_say_what_is_missing(case, tmp_path):
     assert cli_calibrate([str(path), "--out", str(tmp_path / "cli.toml"), "--strict"]) == 2
 
 
+@pytest.mark.slow
 def test_without_a_tracker_the_data_fix_d2_over_ei_and_mu_does_not_absorb_its_error(cal_sim, tmp_path):
     """The twin's robot is 4 % stiffer than the base and its cable 5 % softer: the encoder reads less
     than the base model, which no (non-negative) compliance explains.  The loop's slope then fixes
@@ -629,6 +630,7 @@ def test_no_tracker_calibration_writes_a_monotone_non_negative_compliance(cal_si
         assert np.all(tab[:, 1] >= 0) and np.all(np.diff(tab[:, 1]) >= 0), tab
 
 
+@pytest.mark.slow
 def test_without_a_tracker_the_base_ei_can_be_kept_instead(cal_sim, tmp_path):
     streams = {s: r for s, r in cal_sim.streams.items() if s is not Stream.TIP_POSE}
     path = write(cal_sim, tmp_path / "notip.h5", streams)
