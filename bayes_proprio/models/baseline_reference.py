@@ -7,8 +7,8 @@ tolerance (1e-7) are the grid-and-zoom search's.  The grid over ``[0, L]`` is so
 ``zoom`` points over their bracket (one batch per round; each round halves the spacing), and a
 parabola through the best zoomed point and its neighbours gives the final point, kept when its
 cost is lower.  With the defaults that is 33 chain solves in four batched calls per estimate,
-against two calls and about 16 solves for :class:`~.baseline.Algorithm1`'s model steps in a
-stream; the tests compare the two estimators and ``bench baseline`` times them.
+against the two calls of :class:`~.baseline.Algorithm1`'s model steps in a stream; the tests
+compare the two estimators and ``bench baseline`` counts their solves and times them.
 
 Reference: Zhang et al., Cable-driven Continuum Robotics: Proprioception via
 Proximal-integrated Force Sensing, Algorithm 1.
@@ -16,10 +16,13 @@ Proximal-integrated Force Sensing, Algorithm 1.
 
 from __future__ import annotations
 
+from collections.abc import Hashable
+
 import numpy as np
 
+from .._typing import FloatArray
 from ..errors import InputError
-from ..mechanics.chain import ChainSolution
+from ..mechanics.chain import ChainBatch, ChainSolution
 from .baseline import Algorithm1, _Problem
 from .measurement import MeasurementModel
 
@@ -60,7 +63,7 @@ class GridZoomAlgorithm1(Algorithm1):
         m = self.model
         lay = m.layout
 
-        def evaluate(s, slot):
+        def evaluate(s: FloatArray, slot: Hashable) -> tuple[FloatArray, ChainBatch]:
             # each batch starts from the same batch of the previous estimate (a stream changes slowly)
             X = np.repeat(lay.pack(p.force, 0.0, p.eta)[None], len(s), axis=0)
             X[:, lay.s_c] = s
