@@ -12,7 +12,8 @@ exact-physics twin (:mod:`bayes_proprio.twin.exact`) records
    robot's body at 13 mm).
 
 :func:`bayes_proprio.calibration.calibrate` runs on session 1 from the nominal ``ncr_3p5mm``
-(``fit_xi=False``: no tracker).  Against the draw's truth it scores, per identified quantity,
+with its tube's mass (:func:`with_tube_mass`: NiTi's density and the tube's geometry; the
+preset is massless) and the session's gravity (``fit_xi=False``: no tracker).  Against the draw's truth it scores, per identified quantity,
 the relative error of the recovered value:
 
 * ``mu``: against the mean of the cable's drawn edge coefficients (the design has one ``mu``
@@ -22,11 +23,15 @@ the relative error of the recovered value:
   calibration data's tension range, ``T L_os / (E_c A_c) + c(T)`` (nominal modulus plus the
   fitted table), against the twin's ``T L_os / (E_c^true A_c)``, both from the lowest tension of
   the range; the error is the largest difference over the range relative to the true stretch
-  across it;
+  across it; ``compliance_err_rel_<law>`` is the same with the table of the other compliance law
+  (``--compliance-law``) fitted to the same data (a diagnostic: the design keeps its own);
 * the F/T bias of the session against the bias the calibration's model has on the twin,
   ``b = b_sensor - W_c(T_ref + b_T)`` (the drawn sensor bias minus the true cables' wrench at
   the tare's pretension and at the tension sensors' drawn bias: the rig tares the F/T at the
-  reference state), in units of its noise over the holds (``FTFit.bias_noise``);
+  reference state), in units of its noise over the holds (``FTFit.bias_noise``); and
+  (``ft_bias_err_sigma_given_offsets``) against the bias the model should find with the offsets
+  it uses (:func:`bias_truth_given_offsets`: an offset it cannot identify puts its error times
+  the cable's constant tension into the bias);
 * ``x_ps`` (diagnostic; only with ``--fit-presliding``): against the drawn edge length, which is
   not the same quantity as the Dahl rule's effective ``x_ps`` (``docs/calibration.md``).
 
@@ -36,11 +41,14 @@ with the **true** design (the nominal design with the draw's parameters:
 :func:`true_design`), with the rig conventions of ``bench accuracy --physics exact`` (the
 tare's pretension wrench removed, the encoders moved to the model's reference-state zero, each
 with its own design).  ``s_c_err_ratio`` and ``force_err_ratio`` are the recovered design's
-error over the true design's.
+error over the true design's; ``s_c_err_excess_mm`` is the difference (recovered minus true) and
+``s_c_err_within_proposed`` whether it is within ``max(10 %, 0.1 mm)`` of the true design's
+error on every draw and estimator (:func:`s_c_allowance_mm`).
 
 The last line is JSON: ``mu_err_rel``, ``offset_err_rel``, ``compliance_err_rel`` (worst over
-draws and identified cables), ``ft_bias_err_sigma`` (worst channel and draw, in units of the
-bias's noise), ``s_c_err_ratio``, ``force_err_ratio`` (worst draw and estimator),
+draws and identified cables), ``ft_bias_err_sigma`` and ``ft_bias_err_sigma_given_offsets`` (worst
+channel and draw, in units of the bias's noise), ``s_c_err_ratio``, ``s_c_err_excess_mm``,
+``force_err_ratio`` (worst draw and estimator), ``s_c_err_within_proposed``,
 ``never_worse`` (no written design predicts its held-out check data worse than the base),
 ``n_written``, ``n_draws`` (the draws that ran), ``n_failed_draws`` (a twin that did not
 converge: recorded with the reason, left out of the figures), and per draw the details under
@@ -71,6 +79,8 @@ BASE_DESIGN = "ncr_3p5mm"
 ESTIMATORS = ("ukf", "ekf")
 QUICK_ESTIMATORS = ("ukf",)
 QUICK_CONTACT_S = 5.0
+#: The floor of the proposed ``s_c`` criterion (:func:`s_c_allowance_mm`) [mm].
+S_C_EXCESS_FLOOR_MM = 0.1
 #: Targets of issue 17 (relative errors; ratios; the bias in units of its noise, two-sided 95 %).
 TARGETS = {
     "mu_err_rel": 0.10,
@@ -80,6 +90,37 @@ TARGETS = {
     "s_c_err_ratio": 1.10,
     "force_err_ratio": 1.10,
 }
+
+
+#: NiTi's density [kg/m^3] (datasheet; the exact twin's ``ChainParams.from_design`` default).
+NITI_DENSITY_KG_M3 = 6450.0
+
+
+def with_tube_mass(base, density_kg_m3: float = NITI_DENSITY_KG_M3):
+    """``base`` (a notched tube) with its tube's mass: ``material.density`` for the flexures and
+    ``[disks] mass`` = ``rho pi (r_o^2 - r_i^2) L_ch`` [g] for each rigid channel (the tip channel
+    as ``tip_mass``), from the design's geometry and the material's density.
+
+    The preset ``ncr_3p5mm`` is massless; the calibration's chain carries the robot's weight
+    under the session's gravity only for a design that has one.  This is the mass a user gives
+    from the tube's drawing and material, not a drawn or fitted quantity.
+    """
+    import tomllib
+
+    from bayes_proprio.calibration.toml_edit import dumps
+    from bayes_proprio.design import loads_design
+
+    data = tomllib.loads(base.toml_text)
+    sec = data.get("section", {})
+    ro, ri = float(sec["outer_diameter"]) / 2.0, float(sec["inner_diameter"]) / 2.0
+    ch = {j.channel_length for j in base.joints}
+    if len(ch) != 1:
+        raise ValueError(f"{base.name}: channels of different lengths {sorted(ch)} mm need per-channel masses")
+    rho = density_kg_m3 * 1e-6  # g/mm^3
+    area = math.pi * (ro * ro - ri * ri)
+    data.setdefault("material", {})["density"] = float(density_kg_m3)
+    data["disks"] = {"mass": rho * area * ch.pop(), "tip_mass": rho * area * base.tip_length}
+    return loads_design(dumps(data), f"{base.source} with its tube's mass")
 
 
 def true_design(base, physics_params: dict):
@@ -140,6 +181,26 @@ def bias_truth(truth, draws: dict, pretension: float) -> np.ndarray:
     return b - cable_wrench(truth, np.full(nc, pretension) + tb)
 
 
+def bias_truth_given_offsets(truth, draws: dict, pretension: float, offsets: np.ndarray, tensions: np.ndarray) -> np.ndarray:
+    """The F/T bias the calibration's model should find on the twin **with the offsets it uses**,
+    (6,) [N, N*mm]: :func:`bias_truth` plus the moment that the offsets' errors give at the holds'
+    mean measured tensions ``tensions`` (n_cab,) [N],
+    ``W_c(T, d_true) - W_c(T, d_used)`` (:func:`~bayes_proprio.models.decoupling.cable_wrench`).
+
+    A cable whose offset the calibration cannot identify (the antagonist, force-controlled at
+    the pretension at every hold) keeps its base offset; its error times its constant tension is
+    a constant moment that the data cannot tell from the sensor's bias, so the fit puts it in
+    the bias.  This is the bias that makes the calibrated design's wrench right at the holds.
+    """
+    from bayes_proprio.models.decoupling import cable_wrench
+
+    used = dataclasses.replace(
+        truth, cables=tuple(dataclasses.replace(c, offset=float(d)) for c, d in zip(truth.cables, offsets))
+    )
+    T = np.asarray(tensions, float)
+    return bias_truth(truth, draws, pretension) + cable_wrench(truth, T) - cable_wrench(used, T)
+
+
 def compliance_error(rec, truth, a: int, t_range: tuple[float, float]) -> float:
     """Largest error of the recovered cable-side stretch over ``t_range``, relative (module docstring)."""
     T = np.linspace(t_range[0], t_range[1], 50)
@@ -191,7 +252,7 @@ def score_member(member, opts: dict) -> dict:
     from bayes_proprio.twin.exact import simulate_exact
 
     t0 = time.perf_counter()
-    base = resolve_design(BASE_DESIGN)
+    base = with_tube_mass(resolve_design(BASE_DESIGN))
     cal_sc = load_scenario(CAL_SCENARIO)
     with tempfile.TemporaryDirectory() as tmp:
         sim = simulate_exact(cal_sc, seed=member.noise_seed, draws=member.draws)
@@ -206,7 +267,9 @@ def score_member(member, opts: dict) -> dict:
             fit_xi=False,
             keep_without_tracker=opts["keep"],
             fit_presliding=opts["fit_presliding"],
+            compliance_law=opts["compliance_law"],
         )
+        alt_law, alt = _other_law_compliance(cal, base, opts["compliance_law"])
         t_cal = time.perf_counter() - t0 - t_sim
     written = not cal.refused
     row: dict[str, Any] = {
@@ -230,6 +293,8 @@ def score_member(member, opts: dict) -> dict:
             lo, hi = (float(v) for v in cal.compliance.tension_range[a])
             r["compliance_err_rel"] = compliance_error(cal.design, truth, a, (lo, hi))
             r["tension_range_n"] = [lo, hi]
+            if alt.tables[a] is not None:
+                r[f"compliance_err_rel_{alt_law}"] = compliance_error(_with_table(cal.design, a, alt.tables[a]), truth, a, (lo, hi))
         if q.get(f"presliding:{a}") is not None and q[f"presliding:{a}"].identified:
             r["presliding_mm"], r["presliding_true_mm"] = (
                 float(cal.design.cables[a].presliding),
@@ -243,6 +308,16 @@ def score_member(member, opts: dict) -> dict:
         row["ft_bias_err"] = err.tolist()
         row["ft_bias_noise"] = noise.tolist()
         row["ft_bias_err_sigma"] = float(np.max(np.abs(err) / noise))
+        b_used = bias_truth_given_offsets(
+            truth,
+            member.draws,
+            float(meta["reference_state"]["pretension_n"]),
+            cal.params.offsets,
+            cal.ft.pose_tensions.mean(axis=0),
+        )
+        err_used = cal.ft.bias[str(path)] - b_used
+        row["ft_bias_err_given_offsets"] = err_used.tolist()
+        row["ft_bias_err_sigma_given_offsets"] = float(np.max(np.abs(err_used) / noise))
     recovered = cal.design if written else base
     t1 = time.perf_counter()
     con = simulate_exact(
@@ -255,13 +330,41 @@ def score_member(member, opts: dict) -> dict:
     ratios = {}
     for est in opts["estimators"]:
         rec, tru = row["estimators"]["recovered"][est], row["estimators"]["true"][est]
+        excess = rec["s_c_err_mm"] - tru["s_c_err_mm"]
         ratios[est] = {
             "s_c_err_ratio": rec["s_c_err_mm"] / tru["s_c_err_mm"],
+            "s_c_err_excess_mm": excess,
+            "s_c_err_within_proposed": bool(excess <= s_c_allowance_mm(tru["s_c_err_mm"])),
             "force_err_ratio": rec["force_err_g"] / tru["force_err_g"],
         }
     row["ratios"] = ratios
     row["wall_s"] = {"simulate_calibration": t_sim, "calibrate": t_cal, "contact": time.perf_counter() - t1}
     return row
+
+
+def s_c_allowance_mm(true_err_mm: float) -> float:
+    """The proposed bound on the recovered design's ``s_c`` error above the true design's [mm]:
+    ``max(10 % of the true design's error, 0.1 mm)``.  The issue's ratio (within 10 %) is
+    ill-posed where the true design's error is itself a few hundredths of a millimetre (0.116 vs
+    0.063 mm is a ratio of 1.84); 0.1 mm is below the paper's hardware errors (0.43-0.63 mm)."""
+    return max(0.1 * float(true_err_mm), S_C_EXCESS_FLOOR_MM)
+
+
+def _with_table(design, a: int, table: np.ndarray):
+    """``design`` with cable ``a``'s compliance table replaced."""
+    cables = list(design.cables)
+    cables[a] = dataclasses.replace(cables[a], compliance=np.asarray(table, float))
+    return dataclasses.replace(design, cables=tuple(cables))
+
+
+def _other_law_compliance(cal, base, law: str):
+    """The compliance fit with the other law on the same fit data and mechanics (diagnostic)."""
+    from bayes_proprio.calibration.compliance import COMPLIANCE_LAWS, fit_compliance
+    from bayes_proprio.calibration.validation import split_run
+
+    other = next(x for x in COMPLIANCE_LAWS if x != law)
+    runs = [split_run(r, 0.3, 4)[0] for r in cal.runs]
+    return other, fit_compliance(runs, base, cal.params, law=other)
 
 
 def _ok(rows: list[dict]) -> list[dict]:
@@ -277,9 +380,16 @@ def aggregate(rows: list[dict]) -> dict:
     """The worst draw of every figure over the draws that ran (module docstring)."""
     failed = [r for r in rows if "failed" in r]
     rows = _ok(rows)
-    fig: dict[str, Any] = {k: _worst(rows, k) for k in ("mu_err_rel", "offset_err_rel", "compliance_err_rel")}
-    s = [r["ft_bias_err_sigma"] for r in rows if "ft_bias_err_sigma" in r]
-    fig["ft_bias_err_sigma"] = float(max(s)) if s else float("nan")
+    keys = ("mu_err_rel", "offset_err_rel", "compliance_err_rel")
+    fig: dict[str, Any] = {k: _worst(rows, k) for k in keys}
+    for k in sorted({k for r in rows for c in r["cables"].values() for k in c if k.startswith("compliance_err_rel_")}):
+        fig[k] = _worst(rows, k)
+    for k in ("ft_bias_err_sigma", "ft_bias_err_sigma_given_offsets"):
+        s = [r[k] for r in rows if k in r]
+        fig[k] = float(max(s)) if s else float("nan")
+    v = [e["s_c_err_excess_mm"] for r in rows for e in r["ratios"].values() if math.isfinite(e["s_c_err_excess_mm"])]
+    fig["s_c_err_excess_mm"] = float(max(v)) if v else float("nan")
+    fig["s_c_err_within_proposed"] = all(e["s_c_err_within_proposed"] for r in rows for e in r["ratios"].values())
     for k in ("s_c_err_ratio", "force_err_ratio"):
         v = [e[k] for r in rows for e in r["ratios"].values() if math.isfinite(e[k])]
         fig[k] = float(max(v)) if v else float("nan")
@@ -301,6 +411,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--estimator", action="append", choices=("ukf", "ekf", "baseline", "smoother"))
     p.add_argument("--keep", choices=("stiffness", "compliance"), default="stiffness", help="calibrate's --keep")
     p.add_argument("--fit-presliding", action="store_true", help="calibrate with fit_presliding=True")
+    p.add_argument(
+        "--compliance-law",
+        choices=("nonnegative", "stretch"),
+        default="nonnegative",
+        help="calibrate's --compliance-law",
+    )
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     p.add_argument("--out", default=None, help="folder for the JSON figures (default: out/bench)")
     a = p.parse_args(argv)
@@ -310,6 +426,7 @@ def main(argv: list[str] | None = None) -> int:
         "contact_s": QUICK_CONTACT_S if a.quick else None,
         "keep": a.keep,
         "fit_presliding": a.fit_presliding,
+        "compliance_law": a.compliance_law,
     }
     t0 = time.perf_counter()
     members = draw_members(load_scenario(CAL_SCENARIO), n, a.seed)
@@ -318,6 +435,11 @@ def main(argv: list[str] | None = None) -> int:
     for k, target in TARGETS.items():
         ok = fig[k] <= target
         print(f"{k:22s} {fig[k]:10.4f}  (target <= {target:g}: {'met' if ok else 'NOT met'})")
+    print(
+        f"{'s_c_err_excess_mm':22s} {fig['s_c_err_excess_mm']:10.4f}  (proposed: <= max(10 % of the true "
+        f"design's, {S_C_EXCESS_FLOOR_MM:g} mm): {'met' if fig['s_c_err_within_proposed'] else 'NOT met'})"
+    )
+    print(f"{'ft_bias_err_sigma_given_offsets':22s} {fig['ft_bias_err_sigma_given_offsets']:10.4f}")
     print(f"{'never_worse':22s} {fig['never_worse']!s:>10s}  ({fig['n_written']} of {fig['n_draws']} designs written)")
     for r in rows:
         if "failed" in r:

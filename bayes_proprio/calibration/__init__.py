@@ -13,7 +13,8 @@ does the same from session files, by least squares with the chain model, one mod
 * :mod:`.stiffness` - step 3: ``k_E`` (a factor on ``E_A``, ``E_M``) and ``xi(bend)`` from a
   tracked tip;
 * :mod:`.compliance` - step 4: the per-cable compliance table (encoder minus model against
-  tension), monotone and non-negative;
+  tension), monotone and non-negative (or bounded by the nominal stretch);
+* :mod:`.quantisation` - the load cells' hold means corrected for their quantisation;
 * :mod:`.validation` - every session split in time into fit and check parts; each prediction's
   error on the check part with the base and the calibrated design;
 * :mod:`.presliding` - the friction states from the estimators' Dahl turnover, and each

@@ -32,6 +32,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         metavar=("GX", "GY", "GZ"),
         help="gravity direction in the F/T sensor frame: also fit the robot's mass",
     )
+    parser.add_argument(
+        "--compliance-law",
+        choices=("nonnegative", "stretch"),
+        default="nonnegative",
+        help="bound of the compliance table: nonnegative (the table itself non-negative and "
+        "non-decreasing, default) or stretch (the cable's total stretch)",
+    )
+    parser.add_argument(
+        "--no-session-gravity",
+        action="store_true",
+        help="fit without the sessions' gravity (calibration_json gravity_m_s2 or gravity_dir): by default "
+        "the chain carries the design's weight under it, as filter and smooth do",
+    )
     parser.add_argument("--no-overwrite", action="store_true", help="refuse to replace an existing --out file")
     parser.add_argument(
         "--check-fraction",
@@ -102,6 +115,8 @@ def run_cli(args: argparse.Namespace) -> int:
         keep_without_tracker=args.keep,
         friction_rule=args.friction_rule,
         fit_presliding=args.fit_presliding,
+        use_gravity=not args.no_session_gravity,
+        compliance_law=args.compliance_law,
     )
     print(res.summary())
     if res.refused:

@@ -8,17 +8,24 @@ is a function of the cable's tension:
 
 .. math::  c_a(T) = D^{meas}_a - D^{model}_a(T, \\eta),
 
-fitted per cable as a *monotone, non-negative* function of ``T``, as physics demands (a cable
-and its transmission only lengthen under more tension): the least-squares piecewise-linear
-function on ``n_knots`` tensions spanning the data whose knot values are cumulative sums of
-non-negative steps (:func:`monotone_table`, non-negative least squares).  It becomes the design's ``compliance``
-table ``[[T, c], ...]``, which the chain adds to every predicted displacement (linear
-extrapolation beyond the ends, so non-decreasing there too).
+fitted per cable as a piecewise-linear function of ``T`` on ``n_knots`` tensions spanning the
+data, under what physics demands of the cable and its transmission: they only lengthen under
+more tension.  By default (``law="nonnegative"``, :func:`monotone_table`) the table itself is a
+cumulative sum of non-negative steps, non-negative and non-decreasing; it cannot describe a
+cable stiffer than its nominal modulus.  Physics bounds only the *total* stretch
+``L_e(T) + c(T)``: ``law="stretch"`` (:func:`stretch_bounded_table`) makes that total the
+cumulative sum, so ``c(T) >= -L_e(T) = -T L_os / (E_c A_c)`` and a stiffer cable gets a negative
+table.  Both are non-negative least squares.  Without a tracker the residual holds the ``EI``
+error as well (``D`` sees ``d^2/EI``, nearly linear in ``T`` like the stretch), and the freer law
+takes more of it: on exact-twin draws it gave the larger stretch error (``docs/calibration.md``),
+so it is not the default.  The table becomes the design's ``compliance``
+``[[T, c], ...]``, which the chain adds to every predicted displacement (linear extrapolation
+beyond the ends, so the total stays non-decreasing there too).
 
-A residual that falls with the tension (the encoder reads *less* than the model) is no
-compliance: it is the model's stiffness or offset that is off (the tension-displacement curve
-sees ``d^2 / EI``).  The clipped fit then stays near zero, and a note says so, rather than a
-negative table that makes the design predict tensions from displacements worse.
+A residual that falls faster than the nominal stretch rises (the encoder reads *less* than a
+cable of no stretch would need) is no compliance: it is the model's stiffness or offset that is
+off (the tension-displacement curve sees ``d^2 / EI``).  The bounded fit then cannot follow it,
+and a note says so.
 
 An equivalent cable modulus is reported too: regressing ``c = c_0 + beta L_e(T)`` on the model's
 elastic stretch ``L_e`` gives the modulus factor ``f = 1 / (1 + beta)`` (the twin's
@@ -36,12 +43,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..design import RobotDesign
-from .data import CalibrationRun
+from .data import CalibrationDataError, CalibrationRun, run_gravity
 from .evaluate import evaluate_rows
 from .friction import _hat_basis, _mechanics_rows
 from .params import Params, apply_params
 
-__all__ = ["ComplianceFit", "fit_compliance", "monotone_table"]
+__all__ = ["COMPLIANCE_LAWS", "ComplianceFit", "fit_compliance", "monotone_table", "stretch_bounded_table"]
+
+#: The compliance laws of :func:`fit_compliance`.
+COMPLIANCE_LAWS = ("stretch", "nonnegative")
 
 
 def monotone_table(tension: np.ndarray, residual: np.ndarray, knots: np.ndarray) -> np.ndarray:
@@ -72,6 +82,44 @@ def monotone_table(tension: np.ndarray, residual: np.ndarray, knots: np.ndarray)
     A = B @ np.tril(np.ones((len(knots), len(knots))))
     delta, _ = nnls(A, np.asarray(residual, float))
     return np.cumsum(delta)
+
+
+def stretch_bounded_table(
+    tension: np.ndarray, residual: np.ndarray, knots: np.ndarray, stretch_per_n: float
+) -> np.ndarray:
+    """The least-squares compliance ``c(T)`` at ``knots`` bounded by the nominal stretch.
+
+    The cable's total stretch is its nominal elastic stretch ``L_e(T) = k_s T``
+    (``k_s = L_os / (E_c A_c)`` [mm/N]) plus the table.  Physics asks that *total* to be
+    non-negative and non-decreasing, not the table: a cable stiffer than its nominal modulus
+    has ``c(T) < 0``.  So the knot values are
+
+    .. math::  c_j = -k_s T_j + \\sum_{i \\le j} \\delta_i , \\qquad \\delta_i \\ge 0 ,
+
+    i.e. ``L_e + c`` is a cumulative sum of non-negative steps (non-negative, non-decreasing,
+    piecewise linear since ``L_e`` is linear), and ``c >= -L_e``.  The steps solve
+    ``min ||B L delta - (r + B k_s T_knots)||`` by non-negative least squares (notation of
+    :func:`monotone_table`).  With ``stretch_per_n = 0`` it is :func:`monotone_table`.
+
+    Parameters
+    ----------
+    tension, residual : ndarray, shape (m,)
+        Cable tension [N] and encoder-minus-model displacement [mm] of each row (the model
+        holding the nominal stretch and no table).
+    knots : ndarray, shape (k,)
+        Increasing tensions of the table [N], k >= 2.
+    stretch_per_n : float
+        The nominal stretch per newton ``L_os / (E_c A_c)`` [mm/N], >= 0.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        Knot values [mm], ``>= -stretch_per_n * knots``, with ``stretch_per_n * knots + c``
+        non-decreasing.
+    """
+    k = np.asarray(knots, float)
+    total = monotone_table(np.asarray(tension, float), np.asarray(residual, float) + _hat_basis(np.asarray(tension, float), k) @ (stretch_per_n * k), k)
+    return total - stretch_per_n * k
 
 
 @dataclass
@@ -113,6 +161,7 @@ def fit_compliance(
     slack_n: float = 0.15,
     min_range_n: float = 1.0,
     max_rows: int = 2000,
+    law: str = "nonnegative",
 ) -> ComplianceFit:
     """Fit each cable's compliance table against the model with ``params`` (see the module docstring).
 
@@ -132,7 +181,21 @@ def fit_compliance(
         Smallest tension range that identifies a table [N].
     max_rows : int
         Rows kept (evenly thinned) for speed.
+    law : {"nonnegative", "stretch"}
+        ``"nonnegative"`` (default): the table itself is non-negative and non-decreasing
+        (:func:`monotone_table`), which cannot describe a cable stiffer than nominal.
+        ``"stretch"``: the table is bounded by the nominal stretch, so the cable's total stretch
+        is non-negative and non-decreasing (:func:`stretch_bounded_table`; a cable stiffer than
+        nominal has a negative table).  Without a tracker the freer law also takes more of the
+        ``EI`` error (module docstring).
+
+    Raises
+    ------
+    CalibrationDataError
+        ``law`` is neither.
     """
+    if law not in COMPLIANCE_LAWS:
+        raise CalibrationDataError(f"compliance law = {law!r}; use one of {', '.join(COMPLIANCE_LAWS)}")
     T = np.vstack([r.tensions for r in runs])
     D = np.vstack([r.displacements for r in runs])
     E = np.vstack([r.eta for r in runs])
@@ -154,7 +217,7 @@ def fit_compliance(
                 f"in a known friction state"
             )
         return ComplianceFit(tables, fac, fac_sd, trange, rb, ra, gap, samples, notes)
-    m = evaluate_rows(apply_params(design, params, drop_compliance=True), T, E)
+    m = evaluate_rows(apply_params(design, params, drop_compliance=True), T, E, gravity=run_gravity(runs))
     for a, c in enumerate(design.cables):
         rows = (T[:, a] >= loaded_n) & m.converged
         if not rows.any():
@@ -175,7 +238,10 @@ def fit_compliance(
             )
             continue
         knots = np.linspace(0.0, Ta.max(), max(int(n_knots), 2))
-        coef = monotone_table(Ta, r, knots)
+        if law == "stretch":
+            coef = stretch_bounded_table(Ta, r, knots, c.unloaded_length / c.axial_stiffness)
+        else:
+            coef = monotone_table(Ta, r, knots)
         tables[a] = np.column_stack([knots, coef])
         fit = r - np.interp(Ta, knots, coef)
         if np.mean(r) < 0.0 and float(np.mean(fit**2)) > 0.5 * float(np.mean(r**2)):

@@ -9,7 +9,10 @@ Every calibration step works on the same tables, built once per session by
 * *tip rows* at the tracker's sample times (stream ``tip_pose``, when present): the planar tip
   pose ``(x, z, phi)`` [mm, mm, rad] with bin means of ``T`` and ``D`` around each time;
 * *static poses*: stretches of at least ``static_s`` in which every cable's displacement moves
-  less than ``static_tol_mm``; each is averaged into one pose (for the F/T bias fit).
+  less than ``static_tol_mm``; each is averaged into one pose (for the F/T bias fit), its
+  tensions corrected for the load cells' quantisation (:mod:`.quantisation`);
+* the session's gravity and the tare's reference tensions (``calibration_json``), for the
+  chain's weight.
 
 The friction state of each cable (paper M3: ``u = eta mu``) follows from its displacement
 history by the stick-slip rule of :func:`bayes_proprio.twin.friction.eta_history`,
@@ -31,8 +34,10 @@ stream and the flag counts.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -40,8 +45,10 @@ import numpy as np
 
 from ..design import RobotDesign
 from ..errors import InputError
+from ..models.rig import session_gravity
 from ..samples import SampleFlag, Stream
 from ..twin.friction import eta_history
+from .quantisation import dequantised_holds
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..session import Session, StreamData
@@ -54,6 +61,7 @@ __all__ = [
     "StreamQuality",
     "TipRows",
     "prepare_session",
+    "run_gravity",
     "window_mean",
 ]
 
@@ -163,6 +171,17 @@ class CalibrationRun:
     quality : dict of str -> StreamQuality
     tip_noise_mm : float
         Tracker position noise from the stream metadata (NaN if not recorded).
+    gravity : ndarray (3,) or None
+        Gravity in the base frame [m/s^2] that the session states
+        (:func:`~bayes_proprio.models.rig.session_gravity`); the calibration's chain carries the
+        design's weight under it.  None: no gravity.
+    tare_tensions : ndarray (n_cab,) or None
+        The cable tensions [N] of the state in which the rig tared its F/T sensor
+        (``calibration_json.ft_tare``); the weight's wrench is taken relative to that state.
+        None: the session states no tare (relative to the slack robot).
+    notes : list of str
+        What the preparation could not do (e.g. a load cell whose counts do not fix a hold's
+        tension, :func:`~.quantisation.dequantised_holds`).
     """
 
     source: str
@@ -176,6 +195,9 @@ class CalibrationRun:
     poses: list[StaticPose]
     quality: dict[str, StreamQuality]
     tip_noise_mm: float = float("nan")
+    gravity: np.ndarray | None = None
+    tare_tensions: np.ndarray | None = None
+    notes: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -253,6 +275,8 @@ def prepare_session(
     static_tol_mm: float = 2e-3,
     max_bad_fraction: float = 0.25,
     source: str | None = None,
+    use_gravity: bool = True,
+    dequantise: bool = True,
 ) -> CalibrationRun:
     """Clean, check and resample one session for calibration.
 
@@ -272,6 +296,16 @@ def prepare_session(
         Largest displacement travel of any cable within a static pose [mm].
     max_bad_fraction : float
         Largest fraction of bad samples tolerated in the tension and displacement streams.
+    use_gravity : bool
+        Take the session's gravity (``calibration_json``: ``gravity_m_s2``, or ``gravity_dir``
+        and ``g``; :func:`~bayes_proprio.models.rig.session_gravity`) and the tare's reference
+        tensions into :attr:`CalibrationRun.gravity` and :attr:`CalibrationRun.tare_tensions`.
+        False: no gravity (the chain without weight).
+    dequantise : bool
+        Correct each static pose's tensions for the load cells' quantisation
+        (:func:`~.quantisation.dequantised_holds`) when the tension stream states its
+        ``resolution``; where the counts cannot fix a hold's tension the plain mean is kept and
+        :attr:`CalibrationRun.notes` says so.
 
     Returns
     -------
@@ -339,6 +373,23 @@ def prepare_session(
     inside = (t - hs >= tD[0]) & (t + hs <= tD[-1])
     static = inside & np.all(tr < static_tol_mm, axis=1)
     poses = _static_poses(t, static, T, D, eta, tW, vW, hs)
+    notes: list[str] = []
+    if dequantise and poses:
+        res = (streams[Stream.TENSION].meta or {}).get("resolution") if Stream.TENSION in streams else None
+        if res is not None:
+            poses = _dequantised(poses, tT, vT, np.broadcast_to(np.asarray(res, float), (nc,)), notes, src)
+    gravity, tare = None, None
+    if use_gravity:
+        gravity = session_gravity(getattr(session, "calibration", None), f"{src}:/calibration_json")
+        tare_state = (getattr(session, "calibration", None) or {}).get("ft_tare") or {}
+        t_ref = (tare_state.get("reference_state") or {}).get("tensions_N") if isinstance(tare_state, dict) else None
+        if t_ref is not None:
+            tare = np.asarray(t_ref, float).reshape(-1)
+            if tare.shape != (nc,) or not np.all(np.isfinite(tare)):
+                raise CalibrationDataError(
+                    f"{src}: calibration_json.ft_tare.reference_state.tensions_N = {t_ref!r} needs {nc} finite "
+                    f"tensions [N], one per cable"
+                )
 
     tip = None
     noise = float("nan")
@@ -366,7 +417,50 @@ def prepare_session(
         poses=poses,
         quality=quality,
         tip_noise_mm=noise,
+        gravity=gravity,
+        tare_tensions=tare,
+        notes=notes,
     )
+
+
+def _dequantised(
+    poses: list[StaticPose], tT: np.ndarray, vT: np.ndarray, res: np.ndarray, notes: list[str], src: str
+) -> list[StaticPose]:
+    """``poses`` with each cable's hold tensions corrected for its load cell's count ``res``
+    [N] (:func:`~.quantisation.dequantised_holds`, from the raw readings within each pose)."""
+    shift = np.zeros((len(poses), vT.shape[1]))
+    for a in range(vT.shape[1]):
+        if not res[a] > 0:
+            continue
+        holds = [vT[(tT >= p.t0) & (tT <= p.t1), a] for p in poses]
+        d = dequantised_holds(holds, float(res[a]), name=f"{src}: tension {a}")
+        if d.corrected:
+            shift[:, a] = d.tensions - d.means
+        else:
+            notes.append(d.note)
+    return [dataclasses.replace(p, tensions=p.tensions + shift[i]) for i, p in enumerate(poses)]
+
+
+def run_gravity(runs: Sequence[CalibrationRun]) -> np.ndarray | None:
+    """The gravity [m/s^2, base frame] every run states (None: none does).
+
+    Raises
+    ------
+    CalibrationDataError
+        The runs state different gravities (one chain is fitted to all of them).
+    """
+    gs = [r.gravity for r in runs]
+    if all(g is None for g in gs):
+        return None
+    first = next(g for g in gs if g is not None)
+    for r, g in zip(runs, gs):
+        if g is None or not np.allclose(g, first, atol=1e-9):
+            raise CalibrationDataError(
+                f"the sessions state different gravities ({runs[0].source}: {first.tolist()}, {r.source}: "
+                f"{None if g is None else g.tolist()} m/s^2); calibrate sessions recorded in one orientation "
+                f"together, or pass use_gravity=False (--no-session-gravity) to fit without the robot's weight"
+            )
+    return np.asarray(first, float)
 
 
 def _meta_noise(meta: dict) -> float:

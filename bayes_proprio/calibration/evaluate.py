@@ -54,6 +54,7 @@ def evaluate_rows(
     eta: np.ndarray,
     warm: np.ndarray | None = None,
     model: ChainModel | None = None,
+    gravity: np.ndarray | None = None,
 ) -> ModelRows:
     """Solve the chain for every row.
 
@@ -68,6 +69,9 @@ def evaluate_rows(
         Element unknowns to start from (a previous :attr:`ModelRows.q`).
     model : ChainModel, optional
         A model of ``design`` to reuse.
+    gravity : ndarray (3,), optional
+        Gravity [m/s^2, base frame] for a new model (:func:`~.data.run_gravity` of the rows'
+        runs): the chain then carries the design's weight.
 
     Returns
     -------
@@ -75,7 +79,7 @@ def evaluate_rows(
         Rows that did not converge from the warm start are solved again cold; any still failing
         are reported in :attr:`ModelRows.converged`.
     """
-    m = model or ChainModel(design, tol=1e-10)
+    m = model or ChainModel(design, tol=1e-10, gravity=gravity)
     T = np.ascontiguousarray(tensions, float)
     e = np.ascontiguousarray(friction_eta(eta), float)
     b = m.solve_force_batch(T, eta=e, warm=warm)

@@ -41,7 +41,7 @@ from scipy.optimize import least_squares
 
 from .._typing import FloatArray
 from ..design import RobotDesign
-from .data import CalibrationDataError, CalibrationRun
+from .data import CalibrationDataError, CalibrationRun, run_gravity
 from .evaluate import evaluate_rows
 from .params import Params, apply_params
 
@@ -255,9 +255,10 @@ def fit_friction_displacement(
 
     For each cable the model's displacement residual ``r = D_meas - D_model(T, eta; mu)`` is
     regressed on a piecewise-linear compliance ``c(T) = B(T) c`` (hat functions on ``n_knots``
-    tensions), monotone and non-negative like the compliance the design will carry
-    (:func:`~.compliance.monotone_table`), so the projection cannot hand ``mu`` a loop that only
-    a negative compliance would close; ``mu`` minimises what ``c`` cannot explain (variable
+    tensions), monotone and non-negative (:func:`~.compliance.monotone_table`; even where the design's table
+    is bounded by the nominal stretch instead, ``law="stretch"`` of
+    :func:`~.compliance.fit_compliance`: a projection that free takes part of the loop from ``mu``), so the projection cannot hand
+    ``mu`` a loop that only a negative compliance would close; ``mu`` minimises what ``c`` cannot explain (variable
     projection),
 
     .. math::  \\min_{\\mu} \\sum_a \\| r_a(\\mu) - B_a c_a^*(r_a) \\|^2 , \\quad
@@ -314,6 +315,7 @@ def fit_friction_displacement(
     knots = [np.linspace(0.0, max(T[:, a].max(), 1e-3), n_knots) for a in range(nc)]
     bases = [_hat_basis(T[rows, a], knots[a]) for a, rows in fit_rows]
     warm: dict[str, FloatArray | None] = {"q": None}
+    gravity = run_gravity(runs)
 
     def residual(theta: np.ndarray) -> np.ndarray:
         p = params.copy()
@@ -321,7 +323,7 @@ def fit_friction_displacement(
             p.mu[a] = theta[k]
         if fit_stiffness:
             p.stiffness = theta[-1]
-        m = evaluate_rows(apply_params(design, p, drop_compliance=not fit_stiffness), T, E, warm["q"])
+        m = evaluate_rows(apply_params(design, p, drop_compliance=not fit_stiffness), T, E, warm["q"], gravity=gravity)
         warm["q"] = m.q
         out = []
         for (a, rows), B in zip(fit_rows, bases):

@@ -22,6 +22,11 @@ near-collinearity of ``EI`` and ``d`` in the tension-displacement curve.  ``m`` 
 direction and poses whose centre of mass differs; the bias alone then absorbs the weight in the
 tare pose.
 
+The robot's own weight.  With the session's gravity (:attr:`~.data.CalibrationRun.gravity`) and
+a design that has a mass (disk masses, backbone density), the weight's wrench of each pose
+relative to the tare's state (:func:`known_weight`) is known and subtracted from ``W_k`` before
+the fit; the lumped mass ``m`` (``gravity=``) is then what the design's mass does not hold.
+
 Noise of the bias.  Over a hold the F/T's own noise averages down fast (the Nano17's 6 mN at
 7 kHz is 0.1 mN over 0.5 s), but ``b`` is the wrench *minus the cables' pull*, and the load
 cells' noise (20 mN at 1.6 kHz, 0.7 mN over 0.5 s per cable) enters it through ``J``: on the
@@ -45,7 +50,7 @@ from .data import CalibrationDataError, CalibrationRun
 from .evaluate import friction_eta
 from .params import Params, apply_params
 
-__all__ = ["FTFit", "fit_ft"]
+__all__ = ["FTFit", "fit_ft", "known_weight"]
 
 
 @dataclass
@@ -147,7 +152,8 @@ def fit_ft(
                 f"different pulls of that cable"
             )
     d_fixed = np.where(fit_d, 0.0, params.offsets)
-    y = W - T @ J0 - (T * d_fixed) @ U  # (P, 6)
+    w_known = known_weight(runs, design, params, poses)
+    y = W - T @ J0 - (T * d_fixed) @ U - w_known  # (P, 6)
     cols = []
     used = sorted(set(sess.tolist()))
     for k in used:
@@ -201,7 +207,7 @@ def fit_ft(
     if g_col is not None:
         mass, mass_sd = float(coef[j]), float(sd[j])
     # before: the base offsets, the bias only (what a plain tare gives)
-    y0 = W - T @ J0 - (T * params.offsets) @ U
+    y0 = W - T @ J0 - (T * params.offsets) @ U - w_known
     r0 = np.vstack([y0[sess == k] - y0[sess == k].mean(axis=0) for k in used])
     return FTFit(
         bias,
@@ -237,6 +243,60 @@ def _bias_noise(runs: list[CalibrationRun], poses: list, Aw: np.ndarray, w: np.n
     Cw = C * np.outer(w, w)
     P = np.linalg.pinv(Aw)
     return np.sqrt(np.clip(np.diag(P @ Cw @ P.T), 0.0, None))
+
+
+def known_weight(runs: list[CalibrationRun], design: RobotDesign, params: Params, poses: list) -> np.ndarray:
+    """The design's own weight wrench of every static pose, relative to the tare's state, (P, 6).
+
+    With the session's gravity ``g`` (:attr:`~.data.CalibrationRun.gravity`) the chain carries
+    the design's disk masses and backbone density; the weight's wrench of pose ``k`` is the
+    chain's base wrench with gravity minus that without, at the pose's tensions and friction
+    state, minus the same at the tare's reference state (:attr:`~.data.CalibrationRun.tare_tensions`,
+    friction state 0; without one, the slack robot): the tare took the weight of that state
+    out, and what is left is the weight's change with the shape,
+
+    .. math::  w_k = [W_g - W_0](T_k, \\eta_k) - [W_g - W_0](T_{ref}, 0) .
+
+    Zeros for runs without gravity or a massless design.  [N, N*mm], sensor frame.
+
+    Raises
+    ------
+    CalibrationDataError
+        The chain does not converge at a pose or at the reference state.
+    """
+    out = np.zeros((len(poses), 6))
+    d = apply_params(design, params)
+    if not (np.any(d.disk_masses() > 0.0) or d.material.density > 0.0):
+        return out
+    models: dict[tuple[float, ...], tuple[ChainModel, ChainModel]] = {}
+
+    def weight(k: int, tensions: np.ndarray, eta: np.ndarray, what: str) -> np.ndarray:
+        g = runs[k].gravity
+        if g is None:
+            return np.zeros(6)
+        key = tuple(float(v) for v in g)
+        if key not in models:
+            models[key] = (ChainModel(d, tol=1e-10, gravity=g), ChainModel(d, tol=1e-10))
+        mg, m0 = models[key]
+        sg, s0 = mg.solve_force(tensions, eta=eta), m0.solve_force(tensions, eta=eta)
+        if not (sg.converged and s0.converged):
+            raise CalibrationDataError(
+                f"{runs[k].source}: the chain did not converge at {what} (tensions "
+                f"{np.round(tensions, 3).tolist()} N) with gravity {list(key)} m/s^2; it cannot give the "
+                f"robot's weight there (pass use_gravity=False / --no-session-gravity to fit without it)"
+            )
+        return np.asarray(sg.wrench, float) - np.asarray(s0.wrench, float)
+
+    refs: dict[int, np.ndarray] = {}
+    for i, (k, pp) in enumerate(poses):
+        if runs[k].gravity is None:
+            continue
+        if k not in refs:
+            t_ref = runs[k].tare_tensions
+            t_ref = np.zeros(design.n_cables) if t_ref is None else t_ref
+            refs[k] = weight(k, t_ref, np.zeros(design.n_cables), "the tare's reference state")
+        out[i] = weight(k, pp.tensions.clip(min=0.0), friction_eta(pp.eta), f"the static pose {pp.t0:.3f}-{pp.t1:.3f} s") - refs[k]
+    return out
 
 
 def _weight_columns(

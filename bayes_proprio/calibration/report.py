@@ -30,6 +30,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from .data import run_gravity
 from .evaluate import evaluate_rows
 from .friction import _mechanics_rows
 from .result import CalibrationResult, format_value, summary_text
@@ -115,7 +116,7 @@ def _plot_hysteresis(res: CalibrationResult, path: Path) -> Path | None:
         return None
     use = use[np.linspace(0, len(use) - 1, min(len(use), 600)).astype(int)]
     T, D, E = T[use], D[use], E[use]
-    m = evaluate_rows(res.design, T, E)
+    m = evaluate_rows(res.design, T, E, gravity=run_gravity(res.runs))
     nc = res.base.n_cables
     fig, axs = plt.subplots(1, nc, figsize=(4.5 * nc, 3.8), squeeze=False)
     for a, ax in enumerate(axs[0]):

@@ -8,7 +8,7 @@
    ``xi(bend)`` from the tip pose; without one, :func:`~.friction.fit_friction_displacement` -
    ``mu`` from the displacement hysteresis (``k_E`` and ``xi`` stay at the base values);
 4. :func:`~.compliance.fit_compliance` - each cable's compliance table (monotone,
-   non-negative) against the calibrated mechanics; without a tracker, where the encoder reads
+   non-negative; or bounded by the nominal stretch) against the calibrated mechanics; without a tracker, where the encoder reads
    less than the model (no compliance explains it), :func:`~.friction.fit_friction_displacement`
    again with ``fit_stiffness``: ``k_E`` as the combination ``d^2/EI`` the data fix, jointly with
    ``mu``, the compliance kept at its base value (the two cannot be separated without a tracker);
@@ -39,8 +39,8 @@ import numpy as np
 
 from ..design import RobotDesign, loads_design, resolve_design
 from ..models.friction import FRICTION_RULES
-from .compliance import fit_compliance
-from .data import CalibrationDataError, CalibrationRun, prepare_session
+from .compliance import COMPLIANCE_LAWS, fit_compliance
+from .data import CalibrationDataError, CalibrationRun, prepare_session, run_gravity
 from .evaluate import evaluate_rows
 from .friction import (
     _mechanics_rows,
@@ -95,6 +95,8 @@ def calibrate(
     keep_without_tracker: str = "stiffness",
     friction_rule: str = "dahl",
     fit_presliding: bool = False,
+    use_gravity: bool = True,
+    compliance_law: str = "nonnegative",
 ) -> CalibrationResult:
     """Calibrate a robot design from contact-free calibration sessions.
 
@@ -147,6 +149,19 @@ def calibrate(
         (:func:`~.presliding.fit_turnover`).  Off by default: without a tracker ``x_ps`` trades
         with the errors of ``EI`` and of the cable modulus and takes ``mu`` with it
         (``docs/calibration.md``); the base ``x_ps`` is then kept.
+    use_gravity : bool
+        Load the sessions' gravity (``calibration_json``: ``gravity_m_s2``, or ``gravity_dir``
+        and ``g``; :func:`~bayes_proprio.models.rig.session_gravity`) into the chain every step
+        fits with, as ``filter`` and ``smooth`` do: the chain then carries the design's weight
+        (its disk masses and backbone density), and the F/T fit subtracts the weight's wrench
+        change from the tare's state (:func:`~.ft.known_weight`).  Default True; False fits
+        without gravity.  Sessions that state different gravities are an error.
+    compliance_law : {"nonnegative", "stretch"}
+        The bound on each cable's compliance table (:func:`~.compliance.fit_compliance`):
+        ``"nonnegative"`` (default) keeps the table itself non-negative and non-decreasing;
+        ``"stretch"`` keeps the cable's total stretch so, and a cable stiffer than nominal gets
+        a negative table.  Without a tracker either table also takes the error of ``EI``
+        (``docs/calibration.md`` has both, measured).
     force : bool
         Write ``out_toml`` even when the calibrated design predicts the check part worse than
         the base design (a warning goes into the design's notes).  Without it such a design is
@@ -166,6 +181,11 @@ def calibrate(
         raise CalibrationDataError(
             f"keep_without_tracker must be 'compliance' or 'stiffness', got {keep_without_tracker!r}"
         )
+    if compliance_law not in COMPLIANCE_LAWS:
+        raise CalibrationDataError(
+            f"compliance_law must be one of {', '.join(COMPLIANCE_LAWS)}, got {compliance_law!r}: 'stretch' bounds "
+            "the cable's total stretch, 'nonnegative' the table itself"
+        )
     if friction_rule not in FRICTION_RULES:
         raise CalibrationDataError(
             f"friction_rule must be one of {', '.join(FRICTION_RULES)}, got {friction_rule!r}: 'dahl' turns "
@@ -182,7 +202,15 @@ def calibrate(
     sessions = [read_session(p, truth=False) for p in paths]
     base = _resolve_base(base_design, sessions[0].design_toml)
     full_runs = [
-        prepare_session(s, base, grid_hz=grid_hz, settle_mm=settle_mm, max_bad_fraction=max_bad_fraction, source=str(p))
+        prepare_session(
+            s,
+            base,
+            grid_hz=grid_hz,
+            settle_mm=settle_mm,
+            max_bad_fraction=max_bad_fraction,
+            source=str(p),
+            use_gravity=use_gravity,
+        )
         for s, p in bar(list(zip(sessions, paths)), desc="calibrate: sessions", unit="session")
     ]
     xps0 = np.array([c.presliding for c in base.cables], float)
@@ -202,6 +230,14 @@ def calibrate(
         for sq in r.quality.values():
             if sq.bad:
                 warnings.append(f"{r.source}: {sq.describe()}")
+        warnings.extend(r.notes)
+    gravity_chain = run_gravity(full_runs)
+    if gravity_chain is not None and not (np.any(base.disk_masses() > 0.0) or base.material.density > 0.0):
+        warnings.append(
+            f"the sessions state gravity {gravity_chain.round(4).tolist()} m/s^2, but the base design "
+            f"{base.name!r} has no mass (no [disks] mass, material.density 0): the robot's weight is not "
+            f"modelled; give the design its disk masses and backbone density"
+        )
 
     # ---- 1. F/T bias and cable offsets
     ft: FTFit | None = None
@@ -264,7 +300,7 @@ def calibrate(
     bending, friction, runs, check_runs = stiffness_and_friction(led, runs, full_runs, check_runs, opt)
 
     # ---- 4. compliance
-    comp = fit_compliance(runs, base, p, n_knots=n_compliance_knots, loaded_n=loaded_n)
+    comp = fit_compliance(runs, base, p, n_knots=n_compliance_knots, loaded_n=loaded_n, law=compliance_law)
     for a in range(nc):
         key, label = f"compliance:{a}", f"compliance at {comp.tension_range[a, 1]:.3g} N [{names[a]}]"
         if comp.tables[a] is not None:
@@ -382,9 +418,10 @@ def _metrics(
         use = use[np.linspace(0, len(use) - 1, min(len(use), 400)).astype(int)]
         T, D, E = T[use], D[use], E[use]
         loaded = T >= 0.5
+        gravity = run_gravity(runs)
         res = {}
         for name, d in (("base", base), ("calibrated", design)):
-            m = evaluate_rows(d, T, E)
+            m = evaluate_rows(d, T, E, gravity=gravity)
             r = np.where(loaded & m.converged[:, None], D - m.displacements, np.nan)
             res[name] = float(np.sqrt(np.nanmean(r**2)))
         out["displacement_rms_mm"] = res
@@ -393,7 +430,7 @@ def _metrics(
 
         res = {}
         for name, d in (("base", base), ("calibrated", design)):
-            b = ChainModel(d, tol=1e-10).solve_displacement_batch(
+            b = ChainModel(d, tol=1e-10, gravity=gravity).solve_displacement_batch(
                 D, eta=np.where(np.isfinite(E), E, 0.0), tension_guess=T
             )
             err = np.where(loaded & b.converged[:, None], np.abs(b.tensions - T), np.nan)

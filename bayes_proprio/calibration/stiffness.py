@@ -32,7 +32,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ..design import RobotDesign
-from .data import CalibrationDataError, CalibrationRun
+from .data import CalibrationDataError, CalibrationRun, run_gravity
 from .evaluate import evaluate_rows
 from .friction import (
     _covariance,
@@ -179,7 +179,8 @@ def fit_bending(
     notes = [c.reason for c in checks if not c.ok]
 
     base_design = apply_params(design, params)
-    m0 = evaluate_rows(base_design, T, E)
+    gravity = run_gravity(runs)
+    m0 = evaluate_rows(base_design, T, E, gravity=gravity)
     max_bend = float(np.max(np.abs(m0.bends))) if len(t) else 0.0
     xi0 = float(design.material.austenite(0.0))
     knots = None
@@ -217,7 +218,7 @@ def fit_bending(
     scale = np.array([1.0 / sigma_p, 1.0 / sigma_p, 1.0 / sigma_phi])
 
     def residual(theta: np.ndarray) -> np.ndarray:
-        m = evaluate_rows(apply_params(design, unpack(theta)), T, E, warm["q"])
+        m = evaluate_rows(apply_params(design, unpack(theta)), T, E, warm["q"], gravity=gravity)
         warm["q"] = m.q
         r = (pose - m.tip) * scale
         r[~m.converged] = 0.0
@@ -238,7 +239,7 @@ def fit_bending(
     cov = _covariance(sol)
     sd = np.sqrt(np.clip(np.diag(cov), 0, None)) if cov is not None else np.full(len(sol.x), np.nan)
     p = unpack(sol.x)
-    m1 = evaluate_rows(apply_params(design, p), T, E, warm["q"])
+    m1 = evaluate_rows(apply_params(design, p), T, E, warm["q"], gravity=gravity)
     if not m1.converged.all():
         notes.append(
             f"{int((~m1.converged).sum())} of {len(t)} tracker rows did not converge with the fitted design "

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..design import RobotDesign
 from ..mechanics.chain import ChainModel
-from .data import CalibrationRun, TipRows
+from .data import CalibrationRun, TipRows, run_gravity
 from .evaluate import evaluate_rows, friction_eta
 from .friction import _mechanics_rows
 
@@ -208,14 +208,15 @@ def check_errors(
     T, D, E, E_cal = T[use], D[use], E[use], E_cal[use]
     loaded = T >= loaded_n
     res_d, res_t = {}, {}
+    gravity = run_gravity(check)
     for name, d, Ed in (("base", base, E), ("calibrated", calibrated, E_cal)):
         if not len(use):
             res_d[name] = res_t[name] = float("nan")
             continue
-        m = evaluate_rows(d, T, Ed)
+        m = evaluate_rows(d, T, Ed, gravity=gravity)
         r = np.where(loaded & m.converged[:, None], D - m.displacements, np.nan)
         res_d[name] = float(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else float("nan")
-        b = ChainModel(d, tol=1e-10).solve_displacement_batch(D, eta=friction_eta(Ed), tension_guess=T)
+        b = ChainModel(d, tol=1e-10, gravity=gravity).solve_displacement_batch(D, eta=friction_eta(Ed), tension_guess=T)
         err = np.where(loaded & b.converged[:, None], np.abs(b.tensions - T), np.nan)
         res_t[name] = float(np.nanmean(err)) if np.isfinite(err).any() else float("nan")
     n = len(use)
