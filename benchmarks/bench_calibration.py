@@ -13,8 +13,8 @@ exact-physics twin (:mod:`bayes_proprio.twin.exact`) records
 
 :func:`bayes_proprio.calibration.calibrate` runs on session 1 from the nominal ``ncr_3p5mm``
 with its tube's mass (:func:`with_tube_mass`: NiTi's density and the tube's geometry; the
-preset is massless) and the session's gravity (``fit_xi=False``: no tracker).  Against the draw's truth it scores, per identified quantity,
-the relative error of the recovered value:
+preset is massless) and the session's gravity (``fit_xi=False``: no tracker).  Against the
+draw's truth it scores, per identified quantity, the relative error of the recovered value:
 
 * ``mu``: against the mean of the cable's drawn edge coefficients (the design has one ``mu``
   per cable);
@@ -181,7 +181,9 @@ def bias_truth(truth, draws: dict, pretension: float) -> np.ndarray:
     return b - cable_wrench(truth, np.full(nc, pretension) + tb)
 
 
-def bias_truth_given_offsets(truth, draws: dict, pretension: float, offsets: np.ndarray, tensions: np.ndarray) -> np.ndarray:
+def bias_truth_given_offsets(
+    truth, draws: dict, pretension: float, offsets: np.ndarray, tensions: np.ndarray
+) -> np.ndarray:
     """The F/T bias the calibration's model should find on the twin **with the offsets it uses**,
     (6,) [N, N*mm]: :func:`bias_truth` plus the moment that the offsets' errors give at the holds'
     mean measured tensions ``tensions`` (n_cab,) [N],
@@ -294,7 +296,9 @@ def score_member(member, opts: dict) -> dict:
             r["compliance_err_rel"] = compliance_error(cal.design, truth, a, (lo, hi))
             r["tension_range_n"] = [lo, hi]
             if alt.tables[a] is not None:
-                r[f"compliance_err_rel_{alt_law}"] = compliance_error(_with_table(cal.design, a, alt.tables[a]), truth, a, (lo, hi))
+                r[f"compliance_err_rel_{alt_law}"] = compliance_error(
+                    _with_table(cal.design, a, alt.tables[a]), truth, a, (lo, hi)
+                )
         if q.get(f"presliding:{a}") is not None and q[f"presliding:{a}"].identified:
             r["presliding_mm"], r["presliding_true_mm"] = (
                 float(cal.design.cables[a].presliding),

@@ -146,7 +146,9 @@ def test_known_weight_is_the_weight_moment_change_from_the_tare_state():
     sol_0 = ChainModel(base).solve_force([6.0, 0.2], eta=[1.0, -1.0])
     ref_g = ChainModel(base, gravity=g).solve_force([0.2, 0.2], eta=[0.0, 0.0])
     ref_0 = ChainModel(base).solve_force([0.2, 0.2], eta=[0.0, 0.0])
-    expected = (np.asarray(sol_g.wrench) - np.asarray(sol_0.wrench)) - (np.asarray(ref_g.wrench) - np.asarray(ref_0.wrench))
+    expected = (np.asarray(sol_g.wrench) - np.asarray(sol_0.wrench)) - (
+        np.asarray(ref_g.wrench) - np.asarray(ref_0.wrench)
+    )
     np.testing.assert_allclose(w[1], expected, atol=1e-12)
     mass_n = (base.disk_masses().sum() + 6450e-9 * sum(j.section.A * j.beam_length for j in base.joints)) * 9.80665e-3
     assert 0.1 * mass_n < abs(w[1, 4]) < 20.0 * mass_n  # N*mm: a centre of mass moved by 0.1-20 mm

@@ -143,9 +143,17 @@ def test_bench_calibration_quick(tmp_path, capsys):
     assert fig["compliance_err_rel"] < 0.15
     assert fig["ft_bias_err_sigma"] < 1.96
     assert 0.0 < fig["force_err_ratio"] < 1.10
+    # the bias the model should find with the offsets it keeps (the antagonist's is the base's)
+    assert fig["ft_bias_err_sigma_given_offsets"] < 1.96
+    # the compliance law bounded by the nominal stretch, fitted to the same data (a diagnostic)
+    assert "compliance_err_rel_stretch" in d["cables"]["right"]
     # s_c: the ratio (recovered over true design, <= 1.10) is ill-posed where the true
     # design's error is at the noise (0.06 mm on this draw: the recovered design's 0.12 mm gives a
-    # ratio of 1.8); the recovered design must stay within 0.1 mm of the true design's error
+    # ratio of 1.8); the proposed criterion: within max(10 %, 0.1 mm) of the true design's error
     est = d["estimators"]
     for name, true_err in est["true"].items():
-        assert est["recovered"][name]["s_c_err_mm"] <= true_err["s_c_err_mm"] + 0.1, est
+        excess = est["recovered"][name]["s_c_err_mm"] - true_err["s_c_err_mm"]
+        assert d["ratios"][name]["s_c_err_excess_mm"] == pytest.approx(excess)
+        assert excess <= max(0.1 * true_err["s_c_err_mm"], 0.1), est
+    assert fig["s_c_err_within_proposed"] is True
+    assert fig["s_c_err_excess_mm"] == pytest.approx(max(r["s_c_err_excess_mm"] for r in d["ratios"].values()))

@@ -118,8 +118,12 @@ def stretch_bounded_table(
         non-decreasing.
     """
     k = np.asarray(knots, float)
-    total = monotone_table(np.asarray(tension, float), np.asarray(residual, float) + _hat_basis(np.asarray(tension, float), k) @ (stretch_per_n * k), k)
-    return total - stretch_per_n * k
+    total = monotone_table(
+        np.asarray(tension, float),
+        np.asarray(residual, float) + _hat_basis(np.asarray(tension, float), k) @ (stretch_per_n * k),
+        k,
+    )
+    return np.asarray(total - stretch_per_n * k, float)
 
 
 @dataclass
@@ -141,14 +145,14 @@ class ComplianceFit:
     notes : list of str
     """
 
-    tables: list
+    tables: list[np.ndarray | None]
     modulus_factor: np.ndarray
     modulus_factor_std: np.ndarray
     tension_range: np.ndarray
     rms_before: np.ndarray
     rms_after: np.ndarray
     branch_gap: np.ndarray
-    samples: list = field(repr=False, default_factory=list)
+    samples: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = field(repr=False, default_factory=list)
     notes: list[str] = field(default_factory=list)
 
 
@@ -204,11 +208,11 @@ def fit_compliance(
         use = use[np.linspace(0, len(use) - 1, max_rows).astype(int)]
     T, D, E = T[use], D[use], E[use]
     nc = design.n_cables
-    tables: list = [None] * nc
+    tables: list[np.ndarray | None] = [None] * nc
     fac, fac_sd = np.full(nc, np.nan), np.full(nc, np.nan)
     trange = np.zeros((nc, 2))
     rb, ra, gap = np.full(nc, np.nan), np.full(nc, np.nan), np.full(nc, np.nan)
-    samples: list = [None] * nc
+    samples: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = [None] * nc
     notes: list[str] = []
     if len(T) == 0:
         for c in design.cables:

@@ -39,7 +39,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -263,7 +263,7 @@ def _good(sd: StreamData | None, name: str, width: int, source: str) -> tuple[np
 
 def _tip_phi(q: np.ndarray) -> np.ndarray:
     """Rotation about y [rad] of unit quaternions (w, x, y, z), shape (m, 4) -> (m,)."""
-    return 2.0 * np.arctan2(q[:, 2], q[:, 0])
+    return np.asarray(2.0 * np.arctan2(q[:, 2], q[:, 0]), float)
 
 
 def prepare_session(
@@ -463,7 +463,7 @@ def run_gravity(runs: Sequence[CalibrationRun]) -> np.ndarray | None:
     return np.asarray(first, float)
 
 
-def _meta_noise(meta: dict) -> float:
+def _meta_noise(meta: dict[str, Any]) -> float:
     try:
         v = meta.get("noise_std")
         v = np.atleast_1d(np.asarray(v, float))

@@ -35,6 +35,7 @@ identified, but through ``f``, i.e. relative to the assumed ``EI`` (to first ord
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -159,7 +160,7 @@ def mean_wrap(design: RobotDesign, bends: np.ndarray, cable: int) -> np.ndarray:
     c = design.cables[cable]
     b = np.abs(np.asarray(bends, float))[:, : c.end_joint]
     cum = np.cumsum(b, axis=1) - 0.5 * b
-    return c.guide_angle + cum.mean(axis=1)
+    return np.asarray(c.guide_angle + cum.mean(axis=1), float)
 
 
 def capstan_estimate(
@@ -255,11 +256,11 @@ def fit_friction_displacement(
 
     For each cable the model's displacement residual ``r = D_meas - D_model(T, eta; mu)`` is
     regressed on a piecewise-linear compliance ``c(T) = B(T) c`` (hat functions on ``n_knots``
-    tensions), monotone and non-negative (:func:`~.compliance.monotone_table`; even where the design's table
-    is bounded by the nominal stretch instead, ``law="stretch"`` of
-    :func:`~.compliance.fit_compliance`: a projection that free takes part of the loop from ``mu``), so the projection cannot hand
-    ``mu`` a loop that only a negative compliance would close; ``mu`` minimises what ``c`` cannot explain (variable
-    projection),
+    tensions), monotone and non-negative (:func:`~.compliance.monotone_table`; even where the
+    design's table is bounded by the nominal stretch instead, ``law="stretch"`` of
+    :func:`~.compliance.fit_compliance`: a projection that free takes part of the loop from
+    ``mu``), so the projection cannot hand ``mu`` a loop that only a negative compliance would
+    close; ``mu`` minimises what ``c`` cannot explain (variable projection),
 
     .. math::  \\min_{\\mu} \\sum_a \\| r_a(\\mu) - B_a c_a^*(r_a) \\|^2 , \\quad
                c_a^* = \\arg\\min_{0 \\le c_{a,1} \\le \\dots \\le c_{a,k}} \\| r_a - B_a c \\| .
@@ -375,10 +376,10 @@ def _monotone_coef(B: np.ndarray, r: np.ndarray) -> np.ndarray:
 def _mechanics_rows(T: np.ndarray, E: np.ndarray, loaded_n: float, slack_n: float) -> np.ndarray:
     """Rows where some cable is loaded and every tensioned cable has a known friction state."""
     known = np.all((T < slack_n) | np.isfinite(E), axis=1)
-    return known & (T.max(axis=1) >= loaded_n)
+    return np.asarray(known & (T.max(axis=1) >= loaded_n), bool)
 
 
-def _covariance(sol) -> np.ndarray | None:
+def _covariance(sol: Any) -> np.ndarray | None:
     """Parameter covariance ``s^2 (J^T J)^-1`` of a least-squares solution (None if singular)."""
     J = sol.jac
     m, n = J.shape
@@ -386,6 +387,6 @@ def _covariance(sol) -> np.ndarray | None:
         return None
     s2 = 2.0 * sol.cost / (m - n)
     try:
-        return np.linalg.inv(J.T @ J) * s2
+        return np.asarray(np.linalg.inv(J.T @ J) * s2, float)
     except np.linalg.LinAlgError:
         return None

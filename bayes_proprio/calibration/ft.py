@@ -46,7 +46,7 @@ import numpy as np
 from ..design import RobotDesign
 from ..mechanics.chain import ChainModel
 from ..models.decoupling import weight_wrench
-from .data import CalibrationDataError, CalibrationRun
+from .data import CalibrationDataError, CalibrationRun, StaticPose
 from .evaluate import friction_eta
 from .params import Params, apply_params
 
@@ -227,7 +227,9 @@ def fit_ft(
     )
 
 
-def _bias_noise(runs: list[CalibrationRun], poses: list, Aw: np.ndarray, w: np.ndarray, J: np.ndarray) -> np.ndarray:
+def _bias_noise(
+    runs: list[CalibrationRun], poses: list[tuple[int, StaticPose]], Aw: np.ndarray, w: np.ndarray, J: np.ndarray
+) -> np.ndarray:
     """Standard deviation of every coefficient from the poses' sensor noise (module docstring)."""
     blocks = []
     for k, pp in poses:
@@ -242,10 +244,12 @@ def _bias_noise(runs: list[CalibrationRun], poses: list, Aw: np.ndarray, w: np.n
         C[6 * i : 6 * i + 6, 6 * i : 6 * i + 6] = b
     Cw = C * np.outer(w, w)
     P = np.linalg.pinv(Aw)
-    return np.sqrt(np.clip(np.diag(P @ Cw @ P.T), 0.0, None))
+    return np.asarray(np.sqrt(np.clip(np.diag(P @ Cw @ P.T), 0.0, None)), float)
 
 
-def known_weight(runs: list[CalibrationRun], design: RobotDesign, params: Params, poses: list) -> np.ndarray:
+def known_weight(
+    runs: list[CalibrationRun], design: RobotDesign, params: Params, poses: list[tuple[int, StaticPose]]
+) -> np.ndarray:
     """The design's own weight wrench of every static pose, relative to the tare's state, (P, 6).
 
     With the session's gravity ``g`` (:attr:`~.data.CalibrationRun.gravity`) the chain carries
@@ -285,7 +289,7 @@ def known_weight(runs: list[CalibrationRun], design: RobotDesign, params: Params
                 f"{np.round(tensions, 3).tolist()} N) with gravity {list(key)} m/s^2; it cannot give the "
                 f"robot's weight there (pass use_gravity=False / --no-session-gravity to fit without it)"
             )
-        return np.asarray(sg.wrench, float) - np.asarray(s0.wrench, float)
+        return np.asarray(np.asarray(sg.wrench, float) - np.asarray(s0.wrench, float), float)
 
     refs: dict[int, np.ndarray] = {}
     for i, (k, pp) in enumerate(poses):
@@ -295,12 +299,19 @@ def known_weight(runs: list[CalibrationRun], design: RobotDesign, params: Params
             t_ref = runs[k].tare_tensions
             t_ref = np.zeros(design.n_cables) if t_ref is None else t_ref
             refs[k] = weight(k, t_ref, np.zeros(design.n_cables), "the tare's reference state")
-        out[i] = weight(k, pp.tensions.clip(min=0.0), friction_eta(pp.eta), f"the static pose {pp.t0:.3f}-{pp.t1:.3f} s") - refs[k]
+        out[i] = (
+            weight(k, pp.tensions.clip(min=0.0), friction_eta(pp.eta), f"the static pose {pp.t0:.3f}-{pp.t1:.3f} s")
+            - refs[k]
+        )
     return out
 
 
 def _weight_columns(
-    runs: list[CalibrationRun], design: RobotDesign, params: Params, poses: list, gravity: np.ndarray
+    runs: list[CalibrationRun],
+    design: RobotDesign,
+    params: Params,
+    poses: list[tuple[int, StaticPose]],
+    gravity: np.ndarray,
 ) -> np.ndarray:
     """Weight wrench of one gram per pose, relative to the straight robot, (P, 6)."""
     model = ChainModel(apply_params(design, params), tol=1e-10)

@@ -51,7 +51,7 @@ class Params:
     mu: np.ndarray
     offsets: np.ndarray
     xi: np.ndarray | None = None
-    compliance: list = field(default_factory=list)
+    compliance: list[np.ndarray | None] = field(default_factory=list)
     presliding: np.ndarray | None = None
 
     def copy(self) -> Params:

@@ -104,7 +104,7 @@ class PreslidingFit:
 
     presliding_mm: np.ndarray
     fitted: np.ndarray
-    scan: dict
+    scan: dict[int, list[tuple[float, float]]]
 
 
 def fit_presliding(
@@ -140,7 +140,7 @@ def fit_presliding(
     for a in cables:
         seen: list[tuple[float, float]] = []
 
-        def cost(log_x: float, a: int = a, seen: list = seen) -> float:
+        def cost(log_x: float, a: int = a, seen: list[tuple[float, float]] = seen) -> float:
             trial = x.copy()
             trial[a] = float(np.exp(log_x))
             v = float(residual_rms(trial))
@@ -195,9 +195,9 @@ def fit_turnover(
     (PreslidingFit, FrictionFit, list of CalibrationRun, list of CalibrationRun)
         The lengths, the ``mu`` fit at them, and the fit and check parts with their states.
     """
-    fits: dict[tuple, tuple[FrictionFit, list, list]] = {}
+    fits: dict[tuple[float, ...], tuple[FrictionFit, list[CalibrationRun], list[CalibrationRun]]] = {}
 
-    def parts(xps: np.ndarray) -> tuple[list, list]:
+    def parts(xps: np.ndarray) -> tuple[list[CalibrationRun], list[CalibrationRun]]:
         split = [split_run(with_turnover(r, turnover_of(design, xps)), check_fraction, n_segments) for r in full_runs]
         return [f for f, _ in split], [c for _, c in split]
 

@@ -135,7 +135,9 @@ def dequantised_holds(readings: Sequence[FloatArray], q: float, name: str = "cab
         sol = minimize(nll, x0, method="Powell", options={"xtol": 1e-7, "ftol": 1e-12, "maxiter": 20000})
     sigma = math.exp(float(sol.x[-1]))
     if not sol.success or not np.all(np.isfinite(sol.x)):
-        return DequantisedHolds(means, means, sigma, False, f"{name}: the counts' likelihood did not converge ({sol.message})")
+        return DequantisedHolds(
+            means, means, sigma, False, f"{name}: the counts' likelihood did not converge ({sol.message})"
+        )
     if sigma < MIN_SIGMA_COUNTS * q:
         return DequantisedHolds(
             means,
@@ -149,5 +151,7 @@ def dequantised_holds(readings: Sequence[FloatArray], q: float, name: str = "cab
     T = np.asarray(sol.x[:-1], float)
     # never move a hold by more than half a count: beyond that the likelihood has found another count
     if np.any(np.abs(T - means) > 0.5 * q):
-        return DequantisedHolds(means, means, sigma, False, f"{name}: the likelihood moved a hold by more than half a count")
+        return DequantisedHolds(
+            means, means, sigma, False, f"{name}: the likelihood moved a hold by more than half a count"
+        )
     return DequantisedHolds(T, means, sigma, True)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import html
 import json
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -38,8 +39,8 @@ from .result import CalibrationResult, format_value, summary_text
 __all__ = ["write_calibration_report"]
 
 
-def _json(res: CalibrationResult) -> dict:
-    def num(x):
+def _json(res: CalibrationResult) -> dict[str, Any]:
+    def num(x: Any) -> Any:
         return None if x is None or not np.isfinite(x) else float(x)
 
     return {
@@ -74,7 +75,7 @@ def _json(res: CalibrationResult) -> dict:
     }
 
 
-def _finite(obj):
+def _finite(obj: Any) -> Any:
     """``obj`` with every non-finite float replaced by None (strict JSON)."""
     if isinstance(obj, dict):
         return {k: _finite(v) for k, v in obj.items()}
@@ -144,12 +145,14 @@ def _plot_compliance(res: CalibrationResult, path: Path) -> Path | None:
     nc = res.base.n_cables
     fig, axs = plt.subplots(1, nc, figsize=(4.5 * nc, 3.6), squeeze=False)
     for a, ax in enumerate(axs[0]):
-        if c.samples[a] is not None:
-            Ta, r, e = c.samples[a]
+        sample = c.samples[a]
+        if sample is not None:
+            Ta, r, e = sample
             ax.plot(Ta[e == 1], r[e == 1] * 1e3, ".", ms=2, color="tab:red", label="pulling")
             ax.plot(Ta[e == -1], r[e == -1] * 1e3, ".", ms=2, color="tab:blue", label="releasing")
-        if c.tables[a] is not None:
-            ax.plot(c.tables[a][:, 0], c.tables[a][:, 1] * 1e3, "k-o", ms=3, lw=1.2, label="fitted table")
+        table = c.tables[a]
+        if table is not None:
+            ax.plot(table[:, 0], table[:, 1] * 1e3, "k-o", ms=3, lw=1.2, label="fitted table")
         ax.set_xlabel("tension [N]")
         ax.set_ylabel("encoder - model [um]")
         ax.set_title(f"cable {res.base.cables[a].name}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from .friction import FrictionFit
 from .ft import FTFit
 from .params import Params
 from .stiffness import BendingFit
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .validation import CheckError
 
 __all__ = ["CalibrationResult", "Quantity", "format_value", "summary_text"]
 
@@ -102,12 +106,12 @@ class CalibrationResult:
     bending: BendingFit | None
     friction: FrictionFit | None
     compliance: ComplianceFit | None
-    metrics: dict
+    metrics: dict[str, Any]
     runs: list[CalibrationRun] = field(repr=False)
     warnings: list[str] = field(default_factory=list)
     out_toml: Path | None = None
-    report: dict = field(default_factory=dict)
-    check: dict = field(default_factory=dict)
+    report: dict[str, Path] = field(default_factory=dict)
+    check: dict[str, CheckError] = field(default_factory=dict)
     refused: str = ""
 
     @property

@@ -8,10 +8,11 @@
    ``xi(bend)`` from the tip pose; without one, :func:`~.friction.fit_friction_displacement` -
    ``mu`` from the displacement hysteresis (``k_E`` and ``xi`` stay at the base values);
 4. :func:`~.compliance.fit_compliance` - each cable's compliance table (monotone,
-   non-negative; or bounded by the nominal stretch) against the calibrated mechanics; without a tracker, where the encoder reads
-   less than the model (no compliance explains it), :func:`~.friction.fit_friction_displacement`
-   again with ``fit_stiffness``: ``k_E`` as the combination ``d^2/EI`` the data fix, jointly with
-   ``mu``, the compliance kept at its base value (the two cannot be separated without a tracker);
+   non-negative; or bounded by the nominal stretch) against the calibrated mechanics; without
+   a tracker, where the encoder reads less than the model (no compliance explains it),
+   :func:`~.friction.fit_friction_displacement` again with ``fit_stiffness``: ``k_E`` as the
+   combination ``d^2/EI`` the data fix, jointly with ``mu``, the compliance kept at its base
+   value (the two cannot be separated without a tracker);
 5. with a gravity direction, :func:`~.ft.fit_ft` again for the robot's mass (it needs the shapes).
 
 Every session is split in time (:mod:`.validation`): the fits see its fit part; the base and the
@@ -34,6 +35,7 @@ from __future__ import annotations
 import datetime as _dt
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -62,7 +64,7 @@ __all__ = ["calibrate"]
 CONTACT_RESIDUAL_N = 0.02
 
 
-def _resolve_base(base_design, runs_first_toml: str | None) -> RobotDesign:
+def _resolve_base(base_design: RobotDesign | str | Path | None, runs_first_toml: str | None) -> RobotDesign:
     if isinstance(base_design, RobotDesign):
         return base_design
     if base_design is None:
@@ -303,9 +305,10 @@ def calibrate(
     comp = fit_compliance(runs, base, p, n_knots=n_compliance_knots, loaded_n=loaded_n, law=compliance_law)
     for a in range(nc):
         key, label = f"compliance:{a}", f"compliance at {comp.tension_range[a, 1]:.3g} N [{names[a]}]"
-        if comp.tables[a] is not None:
-            p.compliance[a] = comp.tables[a]
-            c_end = float(np.interp(comp.tension_range[a, 1], comp.tables[a][:, 0], comp.tables[a][:, 1]))
+        table = comp.tables[a]
+        if table is not None:
+            p.compliance[a] = table
+            c_end = float(np.interp(comp.tension_range[a, 1], table[:, 0], table[:, 1]))
             add(
                 Quantity(
                     key,
@@ -401,9 +404,9 @@ def _notes_summary(quantities: list[Quantity], paths: list[Path]) -> str:
 
 def _metrics(
     runs: list[CalibrationRun], base: RobotDesign, design: RobotDesign, bending: BendingFit | None, ft: FTFit | None
-) -> dict:
+) -> dict[str, Any]:
     """Before/after figures on the calibration data."""
-    out: dict = {}
+    out: dict[str, Any] = {}
     if bending is not None:
         out["tip_err_mm"] = {"base": bending.tip_err_before, "calibrated": bending.tip_err_after}
         out["tip_angle_err_deg"] = {

@@ -12,6 +12,7 @@ use back to its base value.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -353,7 +354,9 @@ def d2_over_ei(
     return friction
 
 
-def fit_mass(led: Ledger, runs: list[CalibrationRun], ft: FTFit | None, gravity, fit_offsets: bool) -> float:
+def fit_mass(
+    led: Ledger, runs: list[CalibrationRun], ft: FTFit | None, gravity: Sequence[float] | None, fit_offsets: bool
+) -> float:
     """Step 5 (module docstring): the robot's mass [g] (NaN if not identified); updates ``ft``'s bias."""
     base, p, add, quantities = led.base, led.p, led.add, led.quantities
     mass = float("nan")

@@ -86,7 +86,9 @@ class BendingFit:
     notes: list[str] = field(default_factory=list)
 
 
-def tip_rows(runs: list[CalibrationRun], loaded_n: float = 0.5, slack_n: float = 0.15):
+def tip_rows(
+    runs: list[CalibrationRun], loaded_n: float = 0.5, slack_n: float = 0.15
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """Tracker rows of every run usable by the mechanics.
 
     Parameters
@@ -222,7 +224,7 @@ def fit_bending(
         warm["q"] = m.q
         r = (pose - m.tip) * scale
         r[~m.converged] = 0.0
-        return r.ravel()
+        return np.asarray(r.ravel(), float)
 
     mu_init = [capstan[a] if np.isfinite(capstan[a]) and 0 < capstan[a] < 1.5 else params.mu[a] for a in mu_cables]
     theta0 = np.concatenate([[params.stiffness], mu_init, np.clip(xi_base, 0.0, 1.0)])

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..design import RobotDesign, loads_design
 from ..errors import DesignError
-from ..materials import ConstantAustenite
+from ..materials import AusteniteLaw, ConstantAustenite
 from .params import Params
 
 __all__ = ["calibrated_toml", "dumps"]
@@ -68,7 +68,7 @@ def _is_table_array(v: Any) -> bool:
     return isinstance(v, list) and len(v) > 0 and all(isinstance(x, dict) for x in v)
 
 
-def _emit(d: dict, prefix: str, lines: list[str]) -> None:
+def _emit(d: dict[str, Any], prefix: str, lines: list[str]) -> None:
     for k, v in d.items():
         if not isinstance(v, dict) and not _is_table_array(v):
             lines.append(f"{_key(k)} = {_value(v)}")
@@ -85,7 +85,7 @@ def _emit(d: dict, prefix: str, lines: list[str]) -> None:
                 _emit(item, name, lines)
 
 
-def dumps(data: dict, header: str = "") -> str:
+def dumps(data: dict[str, Any], header: str = "") -> str:
     """TOML text of a parsed design (nested tables and arrays of tables; no dates)."""
     lines = [f"# {ln}" if ln else "#" for ln in header.splitlines()]
     _emit(data, "", lines)
@@ -151,8 +151,9 @@ def calibrated_toml(base: RobotDesign, p: Params, identified: dict[str, bool], s
         ct["modulus"] = float(c.modulus)
         if identified.get(f"presliding:{a}") and p.presliding is not None:
             ct["presliding"] = float(p.presliding[a])
-        if identified.get(f"compliance:{a}") and p.compliance[a] is not None:
-            ct["compliance"] = [[float(t), float(x)] for t, x in p.compliance[a]]
+        table = p.compliance[a]
+        if identified.get(f"compliance:{a}") and table is not None:
+            ct["compliance"] = [[float(t), float(x)] for t, x in table]
         elif c.compliance.shape[0]:
             ct["compliance"] = c.compliance.tolist()
         else:
@@ -178,7 +179,7 @@ def calibrated_toml(base: RobotDesign, p: Params, identified: dict[str, bool], s
     return text
 
 
-def _law(law) -> dict:
+def _law(law: AusteniteLaw) -> dict[str, Any]:
     """TOML table of an austenite law."""
     tab = np.asarray(law.table(), float)
     if isinstance(law, ConstantAustenite):

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..design import RobotDesign
 from ..mechanics.chain import ChainModel
-from .data import CalibrationRun, TipRows, run_gravity
+from .data import CalibrationRun, StaticPose, TipRows, run_gravity
 from .evaluate import evaluate_rows, friction_eta
 from .friction import _mechanics_rows
 
@@ -78,7 +78,7 @@ class CheckError:
         return f"{self.label}: {self.base:.4g} -> {self.calibrated:.4g} {self.unit} on {self.n} check rows"
 
 
-def _subset(run: CalibrationRun, rows: np.ndarray, poses: list) -> CalibrationRun:
+def _subset(run: CalibrationRun, rows: np.ndarray, poses: list[StaticPose]) -> CalibrationRun:
     tip = run.tip
     if tip is not None:
         keep = np.interp(tip.t, run.t, rows.astype(float)) > 0.5
@@ -131,7 +131,7 @@ def split_run(
     t0, t1 = float(run.t[0]), float(run.t[-1])
     span = max(t1 - t0, 1e-12) / int(n_segments)
 
-    def is_check(t):
+    def is_check(t: np.ndarray) -> np.ndarray:
         phase = ((np.asarray(t, float) - t0) / span) % 1.0
         phase = np.where(np.asarray(t, float) >= t1, 1.0, phase)
         return phase >= 1.0 - check_fraction
@@ -147,7 +147,7 @@ def _cable_wrench(design: RobotDesign, T: np.ndarray, offsets: np.ndarray) -> np
     J0 = np.hstack([e, np.cross(p, e)])
     U = np.hstack([np.zeros((len(e), 3)), np.cross(R @ np.array([1.0, 0.0, 0.0]), e)])
     Tc = np.clip(T, 0.0, None)
-    return Tc @ J0 + (Tc * offsets) @ U
+    return np.asarray(Tc @ J0 + (Tc * offsets) @ U, float)
 
 
 def _ft_moment_error(design: RobotDesign, fit: list[CalibrationRun], check: list[CalibrationRun]) -> tuple[float, int]:
