@@ -155,3 +155,65 @@ def test_known_weight_is_the_weight_moment_change_from_the_tare_state():
     assert np.all(known_weight([_run(None, None, poses)], base, base_params(base), [(0, p) for p in poses]) == 0.0)
     massless = load_preset("ncr_3p5mm")
     assert np.all(known_weight([run], massless, base_params(massless), [(0, p) for p in poses]) == 0.0)
+
+
+def _session(calibration: dict, sigma: float, seed: int = 4):
+    """Two holds (cable 0 at 0.2 N, then 4 N; cable 1 at 0.2 N), quantised load cells at 1.6 kHz."""
+    from pathlib import Path
+
+    from bayes_proprio.samples import Stream
+    from bayes_proprio.session.records import Session, StreamData
+
+    rng = np.random.default_rng(seed)
+    tT = np.arange(0.0, 3.0, 1 / 1600)
+    true_T = np.column_stack([np.where(tT < 1.5, 0.2 + Q / 4, 4.0 + Q / 4), np.full_like(tT, 0.2 - Q / 4)])
+    vT = np.round((true_T + rng.standard_normal(true_T.shape) * sigma) / Q) * Q
+    tD = np.arange(0.0, 3.0, 1e-3)
+    D = np.column_stack([np.where(tD < 1.5, 0.0, 1.2), np.zeros_like(tD)])
+    D[(tD > 1.4) & (tD < 1.6), 0] = np.linspace(0.0, 1.2, int(np.sum((tD > 1.4) & (tD < 1.6))))
+    tW = np.arange(0.0, 3.0, 1 / 7000)
+    W = np.zeros((len(tW), 6))
+
+    def sd(stream, t, v, meta):
+        n = len(t)
+        return StreamData(stream, t, v, np.zeros(n, np.uint16), np.full(n, -1, np.int64), "", meta)
+
+    streams = {
+        Stream.TENSION: sd(Stream.TENSION, tT, vT, {"resolution": Q}),
+        Stream.DISPLACEMENT: sd(Stream.DISPLACEMENT, tD, D, {}),
+        Stream.WRENCH: sd(Stream.WRENCH, tW, W, {}),
+    }
+    ses = Session(Path("mem.h5"), streams, None, "", "ncr_3p5mm", calibration, 2, 1, [])
+    return ses, true_T
+
+
+def test_prepare_session_reads_the_gravity_and_tare_and_dequantises_the_holds():
+    from bayes_proprio.calibration.data import prepare_session
+
+    base = load_preset("ncr_3p5mm")
+    cal = {
+        "gravity_dir": [-1.0, 0.0, 0.0],
+        "ft_tare": {"reference_state": {"pose": "straight", "contact": "none", "tensions_N": [0.2, 0.2]}},
+    }
+    ses, true_T = _session(cal, 0.3 * Q)
+    run = prepare_session(ses, base)
+    np.testing.assert_allclose(run.gravity, [-9.80665, 0.0, 0.0])
+    np.testing.assert_allclose(run.tare_tensions, [0.2, 0.2])
+    assert len(run.poses) == 2 and run.notes == []
+    plain = prepare_session(ses, base, dequantise=False)
+    truth = np.array([[0.2 + Q / 4, 0.2 - Q / 4], [4.0 + Q / 4, 0.2 - Q / 4]])
+    err = np.array([p.tensions for p in run.poses]) - truth
+    err_plain = np.array([p.tensions for p in plain.poses]) - truth
+    # the plain hold means are biased by ~2 mN at a quarter count; the corrected ones only carry
+    # their sampling error (a hold of n readings: sem = sqrt(sigma^2 + q^2/12) / sqrt(n))
+    n = np.array([(p.t1 - p.t0) * 1600.0 for p in run.poses])[:, None]
+    sem = math.sqrt((0.3 * Q) ** 2 + Q**2 / 12) / np.sqrt(n)
+    assert np.mean(np.abs(err_plain) / sem) > 3.0
+    assert np.all(np.abs(err) < 3.0 * sem), err / sem
+    # without the session's gravity the chain has none; without a tare the weight's zero is the slack robot
+    off = prepare_session(ses, base, use_gravity=False)
+    assert off.gravity is None and off.tare_tensions is None
+    # a cell far below half a count keeps its plain means, and the run says why
+    low, _ = _session({}, 0.1 * Q)
+    run_low = prepare_session(low, base)
+    assert run_low.gravity is None and any("within a count" in n for n in run_low.notes)

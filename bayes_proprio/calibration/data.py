@@ -48,7 +48,7 @@ from ..errors import InputError
 from ..models.rig import session_gravity
 from ..samples import SampleFlag, Stream
 from ..twin.friction import eta_history
-from .quantisation import dequantised_holds
+from .quantisation import hold_shifts
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..session import Session, StreamData
@@ -377,7 +377,11 @@ def prepare_session(
     if dequantise and poses:
         res = (streams[Stream.TENSION].meta or {}).get("resolution") if Stream.TENSION in streams else None
         if res is not None:
-            poses = _dequantised(poses, tT, vT, np.broadcast_to(np.asarray(res, float), (nc,)), notes, src)
+            shift, why = hold_shifts(
+                [(p.t0, p.t1) for p in poses], tT, vT, np.broadcast_to(np.asarray(res, float), (nc,)), src
+            )
+            poses = [dataclasses.replace(p, tensions=p.tensions + shift[i]) for i, p in enumerate(poses)]
+            notes.extend(why)
     gravity, tare = None, None
     if use_gravity:
         gravity = session_gravity(getattr(session, "calibration", None), f"{src}:/calibration_json")
@@ -421,24 +425,6 @@ def prepare_session(
         tare_tensions=tare,
         notes=notes,
     )
-
-
-def _dequantised(
-    poses: list[StaticPose], tT: np.ndarray, vT: np.ndarray, res: np.ndarray, notes: list[str], src: str
-) -> list[StaticPose]:
-    """``poses`` with each cable's hold tensions corrected for its load cell's count ``res``
-    [N] (:func:`~.quantisation.dequantised_holds`, from the raw readings within each pose)."""
-    shift = np.zeros((len(poses), vT.shape[1]))
-    for a in range(vT.shape[1]):
-        if not res[a] > 0:
-            continue
-        holds = [vT[(tT >= p.t0) & (tT <= p.t1), a] for p in poses]
-        d = dequantised_holds(holds, float(res[a]), name=f"{src}: tension {a}")
-        if d.corrected:
-            shift[:, a] = d.tensions - d.means
-        else:
-            notes.append(d.note)
-    return [dataclasses.replace(p, tensions=p.tensions + shift[i]) for i, p in enumerate(poses)]
 
 
 def run_gravity(runs: Sequence[CalibrationRun]) -> np.ndarray | None:

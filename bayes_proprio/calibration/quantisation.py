@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["MIN_SIGMA_COUNTS", "DequantisedHolds", "dequantised_holds", "quantised_mean"]
+__all__ = ["MIN_SIGMA_COUNTS", "DequantisedHolds", "dequantised_holds", "hold_shifts", "quantised_mean"]
 
 FloatArray = NDArray[np.float64]
 
@@ -155,3 +155,47 @@ def dequantised_holds(readings: Sequence[FloatArray], q: float, name: str = "cab
             means, means, sigma, False, f"{name}: the likelihood moved a hold by more than half a count"
         )
     return DequantisedHolds(T, means, sigma, True)
+
+
+def hold_shifts(
+    holds: Sequence[tuple[float, float]],
+    t: FloatArray,
+    readings: FloatArray,
+    resolution: FloatArray,
+    source: str = "session",
+) -> tuple[FloatArray, list[str]]:
+    """How much each hold's plain mean tension moves under :func:`dequantised_holds`, per cable.
+
+    Parameters
+    ----------
+    holds : sequence of (t0, t1)
+        The holds' time intervals [s].
+    t : ndarray (n,)
+        Sample times of the tension stream [s].
+    readings : ndarray (n, n_cab)
+        Its raw readings [N].
+    resolution : ndarray (n_cab,)
+        Each cell's count [N] (0: not quantised, no shift).
+    source : str
+        Named in the notes.
+
+    Returns
+    -------
+    shift : ndarray (n_holds, n_cab)
+        Corrected minus plain mean [N] (0 where a cable is not corrected).
+    notes : list of str
+        Why a cable was not corrected.
+    """
+    nc = readings.shape[1]
+    shift = np.zeros((len(holds), nc))
+    notes: list[str] = []
+    for a in range(nc):
+        if not resolution[a] > 0:
+            continue
+        r = [readings[(t >= t0) & (t <= t1), a] for t0, t1 in holds]
+        d = dequantised_holds(r, float(resolution[a]), name=f"{source}: tension {a}")
+        if d.corrected:
+            shift[:, a] = d.tensions - d.means
+        else:
+            notes.append(d.note)
+    return shift, notes
