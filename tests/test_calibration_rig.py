@@ -217,3 +217,17 @@ def test_prepare_session_reads_the_gravity_and_tare_and_dequantises_the_holds():
     low, _ = _session({}, 0.1 * Q)
     run_low = prepare_session(low, base)
     assert run_low.gravity is None and any("within a count" in n for n in run_low.notes)
+
+
+def test_bad_rig_metadata_is_refused_with_its_value():
+    from bayes_proprio.calibration.data import prepare_session
+    from bayes_proprio.samples import Stream
+
+    base = load_preset("ncr_3p5mm")
+    ses, _ = _session({"ft_tare": {"reference_state": {"tensions_N": [0.2]}}}, 0.3 * Q)
+    with pytest.raises(CalibrationDataError, match=r"tensions_N = \[0.2\] needs 2 finite"):
+        prepare_session(ses, base)
+    bad, _ = _session({}, 0.3 * Q)
+    bad.streams[Stream.TENSION].meta["resolution"] = "one count"
+    with pytest.raises(CalibrationDataError, match="resolution = 'one count'"):
+        prepare_session(bad, base)

@@ -377,9 +377,7 @@ def prepare_session(
     if dequantise and poses:
         res = (streams[Stream.TENSION].meta or {}).get("resolution") if Stream.TENSION in streams else None
         if res is not None:
-            shift, why = hold_shifts(
-                [(p.t0, p.t1) for p in poses], tT, vT, np.broadcast_to(np.asarray(res, float), (nc,)), src
-            )
+            shift, why = hold_shifts([(p.t0, p.t1) for p in poses], tT, vT, _per_cable(res, nc, src), src)
             poses = [dataclasses.replace(p, tensions=p.tensions + shift[i]) for i, p in enumerate(poses)]
             notes.extend(why)
     gravity, tare = None, None
@@ -388,7 +386,10 @@ def prepare_session(
         tare_state = (getattr(session, "calibration", None) or {}).get("ft_tare") or {}
         t_ref = (tare_state.get("reference_state") or {}).get("tensions_N") if isinstance(tare_state, dict) else None
         if t_ref is not None:
-            tare = np.asarray(t_ref, float).reshape(-1)
+            try:
+                tare = np.asarray(t_ref, float).reshape(-1)
+            except (TypeError, ValueError):
+                tare = np.full(0, np.nan)
             if tare.shape != (nc,) or not np.all(np.isfinite(tare)):
                 raise CalibrationDataError(
                     f"{src}: calibration_json.ft_tare.reference_state.tensions_N = {t_ref!r} needs {nc} finite "
@@ -425,6 +426,18 @@ def prepare_session(
         tare_tensions=tare,
         notes=notes,
     )
+
+
+def _per_cable(res: Any, nc: int, src: str) -> np.ndarray:
+    """The tension stream's ``resolution`` metadata as one count per cable [N]."""
+    try:
+        r = np.broadcast_to(np.asarray(res, float).reshape(-1), (nc,)).copy()
+    except (TypeError, ValueError):
+        raise CalibrationDataError(
+            f"{src}: the tension stream's metadata resolution = {res!r} is not a count [N] per cable ({nc}); "
+            f"fix the recording's metadata, or pass dequantise=False"
+        ) from None
+    return r
 
 
 def run_gravity(runs: Sequence[CalibrationRun]) -> np.ndarray | None:
