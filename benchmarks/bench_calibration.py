@@ -280,6 +280,8 @@ def score_member(member, opts: dict) -> dict:
         "refused": cal.refused,
         "worse_on_check": bool(written and worse_predictions(cal.check)),
         "check": {k: [e.base, e.calibrated] for k, e in cal.check.items()},
+        "gravity_m_s2": None if cal.runs[0].gravity is None else cal.runs[0].gravity.tolist(),
+        "warnings": list(cal.warnings),
         "cables": {},
     }
     q = {x.key: x for x in cal.quantities}

@@ -134,6 +134,9 @@ def test_bench_calibration_quick(tmp_path, capsys):
         assert k in fig
     assert fig["never_worse"] is True
     d = fig["draws"][0]
+    # the exact twin's session states its rig: gravity along -x (the robot on its side)
+    assert d["gravity_m_s2"] == pytest.approx([-9.80665, 0.0, 0.0])
+    assert not any("has no mass" in w for w in d["warnings"])  # the bench's base carries the tube's mass
     assert d["written"]  # this draw's calibration predicts its check data better than the base
     # the pulled cable is identified; the force-controlled antagonist never is (it stays at 0.2 N)
     assert set(d["cables"]["right"]) >= {"mu_err_rel", "offset_err_rel", "compliance_err_rel"}
