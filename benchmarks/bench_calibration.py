@@ -287,16 +287,17 @@ def score_member(member, opts: dict) -> dict:
     q = {x.key: x for x in cal.quantities}
     for a, c in enumerate(base.cables):
         r: dict[str, float] = {}
+        extra: dict[str, list[float]] = {}
         if q.get(f"mu:{a}") is not None and q[f"mu:{a}"].identified:
             r["mu"], r["mu_true"] = float(cal.params.mu[a]), truth.cables[a].friction
             r["mu_err_rel"] = abs(r["mu"] / r["mu_true"] - 1.0)
         if q.get(f"offset:{a}") is not None and q[f"offset:{a}"].identified:
             r["offset"], r["offset_true"] = float(cal.params.offsets[a]), truth.cables[a].offset
             r["offset_err_rel"] = abs(r["offset"] / r["offset_true"] - 1.0)
-        if q.get(f"compliance:{a}") is not None and q[f"compliance:{a}"].identified:
+        if cal.compliance is not None and q.get(f"compliance:{a}") is not None and q[f"compliance:{a}"].identified:
             lo, hi = (float(v) for v in cal.compliance.tension_range[a])
             r["compliance_err_rel"] = compliance_error(cal.design, truth, a, (lo, hi))
-            r["tension_range_n"] = [lo, hi]
+            extra["tension_range_n"] = [lo, hi]
             if alt.tables[a] is not None:
                 r[f"compliance_err_rel_{alt_law}"] = compliance_error(
                     _with_table(cal.design, a, alt.tables[a]), truth, a, (lo, hi)
@@ -306,7 +307,7 @@ def score_member(member, opts: dict) -> dict:
                 float(cal.design.cables[a].presliding),
                 truth.cables[a].presliding,
             )
-        row["cables"][c.name] = r
+        row["cables"][c.name] = {**r, **extra}
     if cal.ft is not None and str(path) in cal.ft.bias:
         b_true = bias_truth(truth, member.draws, float(meta["reference_state"]["pretension_n"]))
         err = cal.ft.bias[str(path)] - b_true
