@@ -55,3 +55,61 @@ def test_bad_inputs(ncr):
         decouple(ncr, np.zeros(6), [1.0])
     with pytest.raises(InputError, match="NaN"):
         decouple(ncr, np.full(6, np.nan), [1.0, 1.0])
+
+
+def _ramp_streams(rate_n_s=4.0, noise=0.0, seed=0):
+    """A 1.6 kHz tension stream ramping cable 0 at ``rate_n_s`` [N/s] with jittered times, and
+    7 kHz F/T times between its samples."""
+    rng = np.random.default_rng(seed)
+    tt = np.cumsum(np.full(800, 1 / 1600.0) + rng.uniform(-2e-5, 2e-5, 800))
+    T = np.column_stack([1.0 + rate_n_s * tt, np.full(800, 0.3)])
+    T_meas = T + rng.normal(0.0, noise, T.shape) if noise else T
+    tf = np.arange(tt[0] + 1e-5, tt[-1], 1 / 7000.0)
+    T_true_f = np.column_stack([1.0 + rate_n_s * tf, np.full(len(tf), 0.3)])
+    return tt, T_meas, tf, T_true_f
+
+
+def test_paired_tensions_follow_a_ramp_where_holding_lags(ncr):
+    """On a linear ramp the pairing rule gives the tension at each F/T sample's own time; the
+    last sample held lags by half a tension period on average, which decouples as a force of
+    ``rate * 0.31 ms`` (1.25 mN at 4 N/s)."""
+    from bayes_proprio.models.decoupling import paired_tensions
+
+    tt, T, tf, T_true = _ramp_streams()
+    paired = paired_tensions(tf, tt, T)
+    late = tf > tt[1]  # the rate needs two samples: the first period is held
+    np.testing.assert_allclose(paired[late], T_true[late], atol=1e-9)
+    paired, tf, T_true = paired[late], tf[late], T_true[late]
+    held = T[np.searchsorted(tt, tf, side="right") - 1]
+    lag_force = (decouple(ncr, cable_wrench(ncr, T_true), held))[:, 2].mean()
+    assert lag_force == pytest.approx(-4.0 * 0.5 / 1600.0, rel=0.1)
+    np.testing.assert_allclose(decouple(ncr, cable_wrench(ncr, T_true), paired), 0.0, atol=1e-9)
+    # before the first tension sample there is nothing to pair with
+    assert np.isnan(paired_tensions(np.array([tt[0] - 1e-3]), tt, T)).all()
+
+
+def test_streaming_tension_rate_equals_the_vectorised_one_and_keeps_one_samples_noise():
+    """The online filter's :class:`TensionRate` and the smoother's :func:`tension_rates` are the
+    one rule; on a noisy hold the rate's contribution to the paired tension stays a small part of
+    the tension noise (a 16-sample slope carried over at most one period)."""
+    from bayes_proprio.models.decoupling import TensionRate, paired_tensions, tension_rates
+
+    tt, T, tf, _ = _ramp_streams(rate_n_s=0.0, noise=0.02, seed=4)
+    rates = tension_rates(tt, T)
+    tr = TensionRate(2)
+    for j in range(len(tt)):
+        tr.add(tt[j], T[j])
+        np.testing.assert_allclose(tr.rate, rates[j], rtol=1e-9, atol=1e-9)
+    paired = paired_tensions(tf, tt, T, rates)
+    held = T[np.searchsorted(tt, tf, side="right") - 1]
+    extra = (paired - held)[:, 0].std()
+    assert extra < 0.2 * 0.02
+
+
+def test_tension_rate_rejects_bad_input():
+    from bayes_proprio.models.decoupling import TensionRate, tension_rates
+
+    with pytest.raises(InputError, match="window"):
+        TensionRate(2, window=1)
+    with pytest.raises(ShapeError, match="tension"):
+        tension_rates(np.arange(5.0), np.zeros((4, 2)))

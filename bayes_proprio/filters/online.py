@@ -3,8 +3,9 @@
 Data flow per sample (:meth:`OnlineEstimator.process`):
 
 * ``wrench`` (F/T, 7 kHz): accumulated (:class:`~bayes_proprio.models.blocks.BlockMean`); the
-  block mean is decoupled once with the latest tensions (:mod:`bayes_proprio.models.decoupling`)
-  and enters the next update with its noise divided by the number of samples (aggregated, never
+  block mean is decoupled once, with the latest tensions carried to the block's mean sample time
+  by their recent rate (:mod:`bayes_proprio.models.decoupling`, its pairing rule; the update's
+  tensions are these), and enters the next update with its noise divided by the number of samples (aggregated, never
   dropped);
 * ``displacement`` (encoder, 1 kHz): feeds the regime detector and is accumulated likewise;
 * ``tension`` (1.6 kHz): the model's input.  Each tension sample triggers one update with the
@@ -42,7 +43,6 @@ skipped: they never crash the stream.
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Iterable, Iterator
 
 import numpy as np
@@ -55,11 +55,11 @@ from ..models.baseline import Algorithm1, onset_prior
 from ..models.blocks import BlockMean
 from ..models.consider import DesignConsider
 from ..models.contact import ContactDetector
-from ..models.decoupling import cable_jacobian, decouple
+from ..models.decoupling import TensionRate, cable_jacobian, decouple
 from ..models.friction import FrictionTurnover
 from ..models.measurement import MeasurementModel, NoiseModel
 from ..models.multicontact import TwoContactDetector
-from ..models.offsets import STILL_WINDOW_S, OffsetSelfCalibration, cables_still
+from ..models.offsets import OffsetSelfCalibration
 from ..models.process import RegimeRandomWalk
 from ..models.regime import RegimeDetector, model_tensions
 from ..samples import UNUSABLE_FLAGS, Sample, Stream
@@ -136,15 +136,16 @@ class OnlineEstimator:
         self.counters = Counters()
         self._t: float | None = None
         self._tension: np.ndarray | None = None
+        self._t_tension = 0.0  # its sample time [s]
+        self._tension_rate = TensionRate(design.n_cables)  # carries it to the F/T block's time
         self._wrench = BlockMean(6)
+        self._ft_t_sum = 0.0  # sum of the open F/T block's sample times [s]
         self._disp = BlockMean(design.n_cables)
         self._held = BlockMean(design.n_cables)  # tensions held under a block that spans several (lag)
         self.clock = time.perf_counter  #: arrival clock of the live lag test (``max_lag_s``) [s]
         self._delay = np.inf  # the smallest arrival delay of a tension sample so far [s]
         self._behind = False
         self._last_disp: np.ndarray | None = None
-        # the last encoder readings (STILL_WINDOW_S at a 1 kHz encoder): the force bias's stillness test
-        self._recent_disp: deque = deque(maxlen=max(int(STILL_WINDOW_S * 1000.0), 2))
         self._warm: ChainBatch | None = None
         self._force_info: dict[int, np.ndarray] = {}  # the contact test's information per F/T count
         self._dT = 1e-3  # N, step of the tension sensitivity
@@ -224,6 +225,7 @@ class OnlineEstimator:
             # wrench and decouple the block mean once, at the update
             if self._tension is not None:
                 self._wrench.add(sample.values)
+                self._ft_t_sum += sample.t
             else:
                 self.counters.skipped[st.value] += 1
             return None
@@ -231,25 +233,35 @@ class OnlineEstimator:
             self.regime.update_displacement(sample.t, sample.values)
             self._disp.add(sample.values)
             self._last_disp = sample.values
-            self._recent_disp.append(sample.values)
             return None
         if st is Stream.TENSION:
             self.regime.update_tension(sample.t, sample.values)
             max_lag = self.options.max_lag_s
             if self._tension is not None and max_lag is not None and self._lagging(sample.t, max_lag):
                 self._held.add(self._tension)  # this update merges into the next one
-                self._tension = sample.values
+                self._hold_tension(sample)
                 return None
             est = None
             if self._tension is not None:
-                T = self._tension
                 if self._held.n:  # a block that spans several tensions: decoupled with their mean
-                    self._held.add(T)
+                    self._held.add(self._tension)
                     T = self._held.take()[0]
+                elif self._wrench.n:  # the tensions at the block's mean F/T time (models/decoupling.py)
+                    t_ft = self._ft_t_sum / self._wrench.n
+                    T = self._tension_rate.paired(self._t_tension, self._tension, t_ft)
+                else:
+                    T = self._tension
                 est = self._update(sample.t, T)
-            self._tension = sample.values
+                if not self._wrench.n:  # the block was taken (before the first encoder sample it goes on)
+                    self._ft_t_sum = 0.0
+            self._hold_tension(sample)
             return est
         return None  # tip pose: not used online
+
+    def _hold_tension(self, sample: Sample) -> None:
+        """The tension sample that the F/T samples to come are paired with."""
+        self._tension, self._t_tension = sample.values, sample.t
+        self._tension_rate.add(sample.t, sample.values)
 
     def _lagging(self, t: float, max_lag_s: float) -> bool:
         """Whether the tension sample of sensor time ``t`` [s] arrived more than ``max_lag_s``
@@ -319,10 +331,7 @@ class OnlineEstimator:
                 if self.design is self.nominal_design
                 else w_raw - cable_jacobian(self.nominal_design) @ tension - self.tare_bias
             )
-            # the force bias only while the cables are still (models/offsets.py: a ramping tension
-            # paired with its block reads as a force)
-            still = cables_still(np.asarray(self._recent_disp))
-            cal.add(w_nom[3:], tension, n_ft, t, force=w_nom[:3] if still else None)
+            cal.add(w_nom[3:], tension, n_ft, t, force=w_nom[:3])
             cal.commit(t)
             if cal.blocks > self._applied_blocks and t >= self._applied_at + self.options.calibration_interval_s:
                 # the shape without contact (the tip) uses the offsets too: refresh them now and then

@@ -16,6 +16,23 @@ The sensor is tared in a known pose without contact (:func:`tare`): the bias the
 the robot's weight in that pose.  The weight's change with the shape (its centre of mass moves
 as the robot bends) is :func:`weight_wrench`, which a caller that knows the robot's mass subtracts
 from the decoupled wrench.
+
+**Pairing in time.**  ``W^in(T)`` must be taken with the tensions at the F/T sample's time.  The
+F/T stream (7 kHz) is faster than the tension stream (1.6 kHz): an F/T sample at ``t`` follows
+the last tension sample ``(t_j, T_j)`` by up to a tension period, and holding ``T_j`` lags the
+tension by half a period on average (0.3 ms at 1.6 kHz), which reads as a force
+``(dF^in/dT) (dT/dt) (t - t_j)`` while a cable ramps: a bias during motion that is not the
+sensor's.  The tension is carried to the sample's time with its recent rate,
+
+.. math::  T(t) = T_j + (t - t_j)\\,\\dot T_j ,
+
+``dot T_j`` the least-squares slope of the last :data:`TENSION_RATE_SAMPLES` tension samples
+up to ``t_j`` (causal, so online and offline agree; :class:`TensionRate` streaming,
+:func:`tension_rates` vectorised, :func:`paired_tensions` for F/T samples).  The slope over
+10 ms carries ``(t - t_j)/10 ms`` of the tension noise into it, so the paired tension keeps one
+sample's noise, as the measurement model assumes (an interpolation to the next sample would
+halve it and correlate neighbouring blocks).  ``W^in`` is linear in ``T``, so a block mean of
+F/T samples is decoupled with the tension at the block's mean time.
 """
 
 from __future__ import annotations
@@ -25,7 +42,22 @@ import numpy as np
 from ..design import RobotDesign
 from ..errors import InputError, ShapeError
 
-__all__ = ["cable_jacobian", "cable_wrench", "contact_wrench", "decouple", "tare", "weight_wrench"]
+__all__ = [
+    "TENSION_RATE_SAMPLES",
+    "TensionRate",
+    "cable_jacobian",
+    "cable_wrench",
+    "contact_wrench",
+    "decouple",
+    "paired_tensions",
+    "tare",
+    "tension_rates",
+    "weight_wrench",
+]
+
+#: Tension samples in the causal slope that carries a tension to an F/T sample's time (10 ms at
+#: 1.6 kHz: long against the pairing gap, short against a motion's ramp).
+TENSION_RATE_SAMPLES = 16
 
 
 def _cable_geometry(design: RobotDesign) -> tuple[np.ndarray, np.ndarray]:
@@ -110,6 +142,88 @@ def contact_wrench(
     out = wrench - cable_wrench(design, tensions)
     if bias is not None:
         out = out - np.asarray(bias, dtype=float)
+    return out
+
+
+def _slope(t: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Least-squares slope (n_cab,) [N/s] of tensions ``T`` (w, n_cab) over times ``t`` (w,);
+    zero for fewer than two distinct times."""
+    tc = t - t.mean()
+    den = float(tc @ tc)
+    if not den > 0.0:
+        return np.zeros(T.shape[1])
+    return (tc @ (T - T.mean(axis=0))) / den
+
+
+class TensionRate:
+    """Streaming :func:`tension_rates`: :meth:`add` each valid tension sample, :attr:`rate` is
+    the slope (n_cab,) [N/s] of the last :data:`TENSION_RATE_SAMPLES` samples up to it."""
+
+    __slots__ = ("_t", "_T", "_n", "_i", "rate")
+
+    def __init__(self, n_cables: int, window: int = TENSION_RATE_SAMPLES):
+        if int(window) < 2:
+            raise InputError(f"window = {window}: the tension rate needs at least 2 samples")
+        self._t = np.zeros(int(window))
+        self._T = np.zeros((int(window), int(n_cables)))
+        self._n = 0
+        self._i = 0
+        self.rate = np.zeros(int(n_cables))
+
+    def add(self, t: float, tension: np.ndarray) -> None:
+        """Add the sample of time ``t`` [s] and tensions (n_cab,) [N]; refreshes :attr:`rate`."""
+        w = self._t.shape[0]
+        self._t[self._i], self._T[self._i] = t, tension
+        self._i = (self._i + 1) % w
+        self._n = min(self._n + 1, w)
+        n = self._n
+        self.rate = _slope(self._t[:n], self._T[:n])  # the slope does not depend on the samples' order
+
+    def paired(self, t_sample: float, tension: np.ndarray, t: float) -> np.ndarray:
+        """The tensions (n_cab,) [N] at time ``t`` [s] from the last sample (``t_sample``,
+        ``tension``), carried with :attr:`rate` (``t`` before the sample: the sample)."""
+        return tension + max(t - t_sample, 0.0) * self.rate
+
+
+def tension_rates(t_tension: np.ndarray, tension: np.ndarray, window: int = TENSION_RATE_SAMPLES) -> np.ndarray:
+    """The causal tension rate at every tension sample, shape (m, n_cab) [N/s]: the
+    least-squares slope of the last ``window`` samples up to and including each (fewer at the
+    start; zero at the first).  ``t_tension`` (m,) [s] sorted, ``tension`` (m, n_cab) [N]."""
+    tt = np.asarray(t_tension, dtype=float)
+    T = np.asarray(tension, dtype=float)
+    if T.ndim != 2 or T.shape[0] != tt.shape[0]:
+        raise ShapeError(f"tension must have shape (m, n_cab) with m = len(t_tension) = {tt.shape[0]}, got {T.shape}")
+    m, w = tt.shape[0], int(window)
+    out = np.zeros(T.shape)
+    for j in range(min(w - 1, m)):  # the first windows are short
+        out[j] = _slope(tt[: j + 1], T[: j + 1])
+    if m >= w:
+        tw = np.lib.stride_tricks.sliding_window_view(tt, w)  # (m-w+1, w)
+        Tw = np.lib.stride_tricks.sliding_window_view(T, w, axis=0)  # (m-w+1, n_cab, w)
+        tc = tw - tw.mean(axis=1, keepdims=True)
+        den = np.einsum("kw,kw->k", tc, tc)
+        num = np.einsum("kw,kcw->kc", tc, Tw - Tw.mean(axis=2, keepdims=True))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[w - 1 :] = np.where(den[:, None] > 0.0, num / den[:, None], 0.0)
+    return out
+
+
+def paired_tensions(
+    t: np.ndarray, t_tension: np.ndarray, tension: np.ndarray, rates: np.ndarray | None = None
+) -> np.ndarray:
+    """The tensions [N] at F/T sample times ``t`` (n,) [s], shape (n, n_cab), by the module's
+    pairing rule: the last tension sample before each, carried with its causal rate
+    (:func:`tension_rates`, computed if ``rates`` is None); NaN before the first sample
+    (nothing to pair with: the caller drops those)."""
+    tt = np.asarray(t_tension, dtype=float)
+    T = np.asarray(tension, dtype=float)
+    tf = np.asarray(t, dtype=float)
+    R = tension_rates(tt, T) if rates is None else np.asarray(rates, dtype=float)
+    j = np.searchsorted(tt, tf, side="right") - 1
+    out = np.full((tf.shape[0], T.shape[1]), np.nan)
+    ok = j >= 0
+    jo = j[ok]
+    out[ok] = T[jo] + np.maximum(tf[ok] - tt[jo], 0.0)[:, None] * R[jo]
     return out
 
 

@@ -33,12 +33,9 @@ decoupling, ``-J_F b_T``: constant, since ``W^in`` is linear in the tensions).  
 contact-free block measures it directly, ``F^C = b_F + v_F``, so its posterior is the
 information-weighted mean of the blocks' forces under a Gaussian prior ``N(0, force_bias_std^2)``
 (each block's noise ``V_F = R_F / n_ft + sigma_T^2 / n_T J_F J_F^T``).  It is estimated
-alongside the moment regression and applied with it (:attr:`force_bias`).  The estimators give a
-block's force only when the encoders have been still (:func:`cables_still`): the decoupling pairs
-an F/T block with the latest tension sample, and while a tension ramps at a few N/s the pair's
-fraction of a millisecond apart reads as a force of a few mN, which is not a bias (on the
-synthetic free bend of the tests, -2 to -6 mN in F_z while the cable is pulled, 0.3 mN once it
-holds).
+alongside the moment regression and applied with it (:attr:`force_bias`).  It is learnt during
+motion as well as at holds: the decoupling pairs each F/T sample with the tension at its own time
+(:mod:`~bayes_proprio.models.decoupling`), so a ramping cable does not read as a force.
 The estimators apply the bias once it is settled (:attr:`settled_force_bias`: every axis's
 posterior sd at most ``force_bias_settle`` [N]); a bias from a handful of blocks would shift the
 contact test by a good part of a block's noise.
@@ -60,21 +57,7 @@ from ..errors import InputError, ShapeError
 from .decoupling import cable_jacobian
 from .measurement import NoiseModel
 
-__all__ = ["STILL_WINDOW_S", "OffsetSelfCalibration", "cables_still"]
-
-#: How long the encoders must have stayed within :data:`STILL_TOL_MM` for the cables to count as
-#: still [s], and that tolerance [mm] (a few counts of a 1e-4 mm encoder).
-STILL_WINDOW_S = 0.02
-STILL_TOL_MM = 5e-4
-
-
-def cables_still(displacements: np.ndarray) -> bool:
-    """True if no cable moved beyond :data:`STILL_TOL_MM` over ``displacements`` (m, n_cab) [mm],
-    the encoder readings of the last :data:`STILL_WINDOW_S`; NaN readings count as moving."""
-    d = np.asarray(displacements, float)
-    if d.ndim != 2 or d.shape[0] < 2 or not np.all(np.isfinite(d)):
-        return False
-    return bool(np.all(d.max(axis=0) - d.min(axis=0) <= STILL_TOL_MM))
+__all__ = ["OffsetSelfCalibration"]
 
 
 class OffsetSelfCalibration:

@@ -8,8 +8,9 @@ that varies linearly over the block.  Per block:
 * **tension** (1.6 kHz, the model's input): the mean of the ``n_T`` samples; the noise of the
   mean is ``sigma_T^2 / n_T`` (:func:`keyframe_noise`).  A block without a tension sample
   holds the last one (``n_T = 0``, noise of one sample).
-* **wrench** (7 kHz): every F/T sample is decoupled with the tension in force when it arrived
-  (the last tension sample before it, as online), ``W^C = W^M - W^in(T) - b``
+* **wrench** (7 kHz): every F/T sample is decoupled with the tension at its time (the last
+  tension sample before it carried by its causal rate, as online: the pairing rule of
+  :mod:`~bayes_proprio.models.decoupling`), ``W^C = W^M - W^in(T) - b``
   (:func:`~bayes_proprio.models.decoupling.decouple`, with the tensions as measured: a slack
   cable's zero-mean noise stays zero-mean), and the block mean of the contact wrench enters
   with its noise divided by ``n_F``.
@@ -43,7 +44,7 @@ from ..design import RobotDesign
 from ..errors import InputError, ShapeError
 from ..models.blocks import block_means
 from ..models.contact import ContactDetector, ContactRule
-from ..models.decoupling import decouple
+from ..models.decoupling import decouple, paired_tensions
 from ..models.measurement import MeasurementModel
 from ..models.regime import Regime, RegimeDetector, model_tensions
 from ..models.regime_replay import replay_regimes
@@ -240,10 +241,10 @@ def build_keyframes(
     last = np.searchsorted(T.t, edges[:-1], side="left") - 1  # last tension before each block
     empty = nT == 0
     Tm[empty] = T.values[np.maximum(last[empty], 0)]
-    # F/T: decouple each sample with the tension in force, then block means
-    jW = np.searchsorted(T.t, W.t, side="right") - 1
-    okW = jW >= 0
-    Wc = decouple(design, W.values[okW], T.values[jW[okW]], bias)
+    # F/T: decouple each sample with the tension at its time (models/decoupling.py), then block means
+    TW = paired_tensions(W.t, T.t, T.values)
+    okW = np.isfinite(TW).all(axis=1) if len(W.t) else np.zeros(0, bool)
+    Wc = decouple(design, W.values[okW], TW[okW], bias)
     tW = W.t[okW]
     Wm, nF = block_means(block(tW), Wc, K) if len(tW) else (np.full((K, 6), np.nan), np.zeros(K, np.int64))
     Em, nE = block_means(block(E.t), E.values, K) if len(E) else (np.full((K, nc), np.nan), np.zeros(K, np.int64))

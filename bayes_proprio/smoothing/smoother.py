@@ -51,7 +51,7 @@ from ..models.baseline import Algorithm1
 from ..models.contact import ContactRule
 from ..models.friction import FrictionTurnover
 from ..models.measurement import MeasurementModel, NoiseModel
-from ..models.offsets import OffsetSelfCalibration, cables_still
+from ..models.offsets import OffsetSelfCalibration
 from ..models.process import RegimeRandomWalk
 from ..models.regime import RegimeDetector
 from .backends import METHODS, BackEndSettings, SessionGraph, batch_fixed_lag, full_batch, isam2
@@ -301,18 +301,13 @@ class SessionSmoother:
             free = ~kf.in_contact & (kf.n_ft > 0)
             for t_on, t_off in kf.segments:  # the hold-off: a contact's force rises and decays below the threshold
                 free &= ~((kf.t >= t_on - cal.holdoff_s) & (kf.t <= t_off + cal.holdoff_s))
-            # the force bias only where the encoders stayed still around the keyframe (models/offsets.py)
-            d = kf.displacement
-            still = np.zeros(len(kf.t), bool)
-            for j in range(1, len(kf.t) - 1):
-                still[j] = cables_still(d[j - 1 : j + 2])
             for k in np.flatnonzero(free):
                 cal.add(
                     kf.wrench[k, 3:],
                     kf.tensions[k],
                     int(kf.n_ft[k]),
                     n_tension=int(kf.n_tension[k]),
-                    force=kf.wrench[k, :3] if still[k] else None,
+                    force=kf.wrench[k, :3],
                 )
             if cal.blocks:
                 self.offset_calibration = cal
