@@ -80,7 +80,7 @@ def replay(design, samples, side: float, options=None) -> dict:
     wrench, disp = BlockMean(6), BlockMean(design.n_cables)
     info: dict[int, np.ndarray] = {}
     tension = None
-    t_out, lam, on, pair_s, pair_int, ident = [], [], [], [], [], []
+    t_out, lam, inc, src, on, pair_s, pair_int, ident = [], [], [], [], [], [], [], []
     for smp in samples:
         if smp.stream is Stream.WRENCH:
             if tension is not None:
@@ -103,6 +103,8 @@ def replay(design, samples, side: float, options=None) -> dict:
                 last = det.last
                 have = last is not None and contact.in_contact
                 lam.append(last.statistic if have else np.nan)
+                inc.append(last.increment.statistic if have and last.increment is not None else np.nan)
+                src.append(last.source == "increment" if have else False)
                 on.append(contact.in_contact)
                 ident.append(bool(have and last.identifiable))
                 pair_s.append(last.s if have else np.full(2, np.nan))
@@ -111,6 +113,9 @@ def replay(design, samples, side: float, options=None) -> dict:
     return {
         "t": np.asarray(t_out),
         "statistic": np.asarray(lam, float),
+        "increment_statistic": np.asarray(inc, float),
+        "from_increment": np.asarray(src, bool),
+        "glr_threshold": det.options.threshold,
         "in_contact_est": np.asarray(on, bool),
         "failed_windows": det.failed_windows,
         "identifiable": np.asarray(ident, bool),
@@ -119,19 +124,37 @@ def replay(design, samples, side: float, options=None) -> dict:
     }
 
 
-def member_rows(scenario_name: str, member, duration: float | None) -> dict:
-    """One ensemble member: the per-update statistic and the truth's contact count."""
+def _simulated(scenario_name: str, member, duration: float | None, cache: str | None):
+    """The member's design, rig-corrected samples and truth (from ``cache`` where stored there)."""
+    import pickle
+    from pathlib import Path
+
     from bayes_proprio.montecarlo import samples_of
     from bayes_proprio.twin.exact import simulate_exact
     from bayes_proprio.twin.scenario import load_scenario
 
-    t0 = time.perf_counter()
+    path = None
+    if cache is not None:
+        path = Path(cache) / f"{scenario_name}-n{member.noise_seed}-e{member.index}-d{duration}.pkl"
+        if path.exists():
+            with path.open("rb") as f:
+                return pickle.load(f)
     sc = load_scenario(scenario_name)
     res = simulate_exact(sc, duration_s=duration, seed=member.noise_seed, draws=member.draws)
-    samples = rig_corrected(res, samples_of(res))
-    tr = res.truth
+    out = (res.design, rig_corrected(res, samples_of(res)), res.truth)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("wb") as f:
+            pickle.dump(out, f)
+    return out
+
+
+def member_rows(scenario_name: str, member, duration: float | None, cache: str | None = None) -> dict:
+    """One ensemble member: the per-update statistics and the truth's contact count."""
+    t0 = time.perf_counter()
+    design, samples, tr = _simulated(scenario_name, member, duration, cache)
     side = float(tr.contact_sides[0]) if len(tr.contact_sides) else -1.0
-    out = replay(res.design, samples, side)
+    out = replay(design, samples, side)
     i = np.clip(np.searchsorted(tr.t, out["t"], side="right") - 1, 0, len(tr.t) - 1)
     mag = np.linalg.norm(tr.contact_forces[i], axis=2)  # (n, K) [N]
     out.update(
@@ -151,11 +174,13 @@ def _job(args):
     return member_rows(*args)
 
 
-def simulate_all(scenarios, n: int, seed: int, duration: float | None, workers: int) -> list[dict]:
+def simulate_all(
+    scenarios, n: int, seed: int, duration: float | None, workers: int, cache: str | None = None
+) -> list[dict]:
     from bayes_proprio.twin.ensemble import draw_members
     from bayes_proprio.twin.scenario import load_scenario
 
-    jobs = [(name, m, duration) for name in scenarios for m in draw_members(load_scenario(name), n, seed)]
+    jobs = [(name, m, duration, cache) for name in scenarios for m in draw_members(load_scenario(name), n, seed)]
     if workers <= 1:
         return [_job(j) for j in jobs]
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -163,23 +188,37 @@ def simulate_all(scenarios, n: int, seed: int, duration: float | None, workers: 
 
 
 def flagged(rows: dict, threshold: float) -> np.ndarray:
-    s = rows["statistic"]
-    return np.where(np.isfinite(s), s, -np.inf) > threshold
+    """Rows where the detector says two: the increment test's ``d^2`` above ``threshold`` where
+    it decided, the window GLR's ``Lambda`` above its own threshold (the detector's option)
+    before an anchor existed."""
+    inc = np.where(np.isfinite(rows["increment_statistic"]), rows["increment_statistic"], -np.inf)
+    lam = np.where(np.isfinite(rows["statistic"]), rows["statistic"], -np.inf)
+    return np.where(rows["from_increment"], inc > threshold, lam > rows["glr_threshold"])
 
 
-def threshold_for(runs: list[dict], alpha: float) -> tuple[float, dict]:
-    """The smallest ``Lambda*`` with at most ``alpha`` false alarms on every single-contact scenario."""
+def threshold_for(runs: list[dict], alpha: float, floor: float) -> tuple[float, dict]:
+    """The smallest ``d^2*`` (at least ``floor``) with at most ``alpha`` false alarms on every
+    single-contact scenario, the GLR's rows counted at its own threshold; per scenario the
+    smallest value it allows (inf: the GLR's rows alone exceed ``alpha``)."""
     per = {}
     for name in {r["scenario"] for r in runs if r["scenario"] in SINGLE}:
-        s = np.concatenate(
-            [
-                np.where(np.isfinite(r["statistic"]), r["statistic"], -np.inf)[r["truth_contact"]]
-                for r in runs
-                if r["scenario"] == name
-            ]
-        )
-        per[name] = float(np.quantile(s, 1.0 - alpha)) if s.size else -np.inf
-    return max(per.values()), per
+        rs = [r for r in runs if r["scenario"] == name]
+        sel = [r["truth_contact"] for r in rs]
+        n = int(sum(m.sum() for m in sel))
+        glr = int(sum((flagged(r, np.inf) & m).sum() for r, m in zip(rs, sel)))
+        vals = np.sort(
+            np.concatenate(
+                [r["increment_statistic"][m & r["from_increment"] & np.isfinite(r["increment_statistic"])] for r, m in zip(rs, sel)]
+            )
+        )[::-1]
+        allowed = int(np.floor(alpha * n)) - glr
+        if allowed < 0:
+            per[name] = float("inf")
+        elif allowed >= vals.size:
+            per[name] = float("-inf")
+        else:
+            per[name] = float(vals[allowed])
+    return max(floor, *per.values()), per
 
 
 def rates(runs: list[dict], threshold: float) -> dict:
@@ -197,7 +236,9 @@ def rates(runs: list[dict], threshold: float) -> dict:
             d["detect"] = float(two.mean())
             d["detect_rows"] = int(two.size)
             stat = np.concatenate([r["statistic"][r["truth_two_10g"]] for r in rs])
-            d["statistic_median_two"] = float(np.nanmedian(stat))
+            d["statistic_median_two"] = float(np.nanmedian(stat)) if np.isfinite(stat).any() else float("nan")
+            inc = np.concatenate([r["increment_statistic"][r["truth_two_10g"]] for r in rs])
+            d["increment_median_two"] = float(np.nanmedian(inc)) if np.isfinite(inc).any() else float("nan")
         if two.size:  # the pair where the window identified it, against the truth
             sel = [r["truth_two_10g"] & r["identifiable"] for r in rs]
             n_id = int(sum(m.sum() for m in sel))
@@ -214,9 +255,15 @@ def rates(runs: list[dict], threshold: float) -> dict:
                 d["pair_s_err_mm"] = np.mean(err, axis=0).tolist()
                 d["pair_s_within_1mm"] = float(np.mean(err <= 1.0))
                 d["pair_coverage95"] = float(cov.mean())
-        one = np.concatenate([r["statistic"][r["truth_contact"] & (r["truth_n"] <= 1)] for r in rs])
+        one_rows = [r["truth_contact"] & (r["truth_n"] <= 1) for r in rs]
+        one = np.concatenate([r["statistic"][m] for r, m in zip(rs, one_rows)])
         if np.isfinite(one).any():
             d["statistic_median_one"] = float(np.nanmedian(one))
+        inc = np.concatenate([r["increment_statistic"][m] for r, m in zip(rs, one_rows)])
+        if np.isfinite(inc).any():
+            d["increment_q95_one"] = float(np.nanquantile(inc, 0.95))
+        glr = np.concatenate([(~r["from_increment"] & np.isfinite(r["statistic"]))[m] for r, m in zip(rs, one_rows)])
+        d["glr_decided_frac"] = float(glr.mean()) if glr.size else float("nan")
         d["failed_windows"] = int(sum(r["failed_windows"] for r in rs))
         out[name] = d
     return out
@@ -235,16 +282,27 @@ def main(argv: list[str] | None = None) -> int:
         "--curve",
         type=float,
         nargs="*",
-        default=[1.0, 2.0, 5.0, 10.0, 20.0, 50.0],
-        help="further thresholds at which the test draws' rates are given (an operating curve)",
+        default=[4.0, 9.0, 16.0, 25.0, 50.0, 100.0],
+        help="further increment thresholds d2* at which the test draws' rates are given (an operating curve)",
     )
+    ap.add_argument("--cache", default=None, help="directory keeping the simulated members (reruns skip the twin)")
     a = ap.parse_args(argv)
+    from bayes_proprio.models.multicontact import TwoContactOptions
+
+    opt = TwoContactOptions()
     t0 = time.perf_counter()
-    cal = simulate_all(a.scenarios, a.draws, a.seed, a.duration, a.workers)
-    thr, per = threshold_for(cal, a.alpha)
-    test = cal if a.test_seed is None else simulate_all(a.scenarios, a.draws, a.test_seed, a.duration, a.workers)
+    cal = simulate_all(a.scenarios, a.draws, a.seed, a.duration, a.workers, a.cache)
+    thr, per = threshold_for(cal, a.alpha, opt.in_place_d2)
+    test = (
+        cal
+        if a.test_seed is None
+        else simulate_all(a.scenarios, a.draws, a.test_seed, a.duration, a.workers, a.cache)
+    )
     fig = {
         "physics": "exact",
+        "detector": "increment test (models/increment.py) where an anchor exists, window GLR before",
+        "glr_threshold": opt.threshold,
+        "in_place_d2": opt.in_place_d2,
         "alpha": a.alpha,
         "threshold": thr,
         "threshold_per_scenario": per,
@@ -262,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": machine(),
     }
     print(
-        f"threshold Lambda* = {thr:.2f} for {a.alpha:.0%} false alarms per single-contact scenario "
+        f"threshold d2* = {thr:.2f} for {a.alpha:.0%} false alarms per single-contact scenario "
         f"({a.draws} draws each, seed {a.seed})"
     )
     for name, d in fig["test"].items():

@@ -1,9 +1,19 @@
-r"""The two-contact detector: a generalised likelihood-ratio test over a sliding window.
+r"""The two-contact detector: an increment test on the history, a window GLR before it.
 
 One place for the filters and the smoother: the caller feeds the block means it already has
 (the decoupled contact wrench, the encoder displacements, the tensions) while a contact is on,
-and every ``window_s`` the detector fits one contact and two contacts to the window's mean
-(:mod:`.contact_fit`) with the same noise and compares them,
+and every ``window_s`` the detector tests the window.  Where a single contact was held before
+(an *anchor*), ``P(two)`` comes from the **increment test** (:mod:`.increment`): a new load is
+located as one contact beside the anchor, and its distance from the anchor's location, in
+standard deviations of the sequential fit, decides whether one contact changed in place or a
+second one appeared,
+
+.. math::  P(\text{two}) = \frac{1}{1 + \exp(-(d^2 - d^{2*})/2)},
+
+``d^{2*}`` the threshold ``TwoContactOptions.increment_threshold``.  In a contact's first window
+(no anchor yet) it comes from a generalised likelihood-ratio test of the window: the detector
+fits one contact and two contacts to the window's mean (:mod:`.contact_fit`) with the same noise
+and compares them,
 
 .. math::  \Lambda = \chi^2_1 - \chi^2_2, \qquad
     P(\text{two}) = \frac{1}{1 + \exp(-(\Lambda - \Lambda^*)/2)},
@@ -37,6 +47,7 @@ import numpy as np
 
 from ..errors import InputError, ShapeError
 from .contact_fit import FitResult, fit_one_contact, fit_two_contacts
+from .increment import IncrementOutcome, IncrementTest
 from .measurement import MeasurementModel
 from .two_contact import MIN_SEPARATION_MM, N_THETA, TwoContactModel, crlb
 
@@ -56,10 +67,31 @@ class TwoContactOptions:
         Length of the test window [s] (at most ``NoiseModel.model_correlation_s``, so the model
         error is counted once).
     threshold : float
-        ``Lambda*``: the statistic at which ``P(two) = 0.5`` (decision threshold).  Default: the
-        value calibrated for at most 5% false alarms on every single-contact scenario of the
-        physics-twin ensemble (2 draws per scenario, seed 1; set by ``force_3d``), with the
-        command and the rates it gives on fresh draws in ``docs/two-contacts.md``.
+        ``Lambda*``: the window GLR's statistic at which ``P(two) = 0.5`` (the decision in a
+        contact's first window, before an anchor exists).  Default: the value calibrated for
+        at most 5% false alarms on every single-contact scenario of the physics-twin ensemble
+        with the GLR deciding every window (2 draws per scenario, seed 1; set by ``force_3d``),
+        ``docs/two-contacts.md``.
+    increment_threshold : float
+        ``d^2*``: the increment test's statistic at which ``P(two) = 0.5`` (:mod:`.increment`).
+        Default: calibrated on the physics-twin ensemble with the command and the rates it
+        gives on fresh draws in ``docs/two-contacts.md``.
+    in_place_d2 : float
+        ``d^2`` under which an increment is one contact that changed in place: the anchor moves
+        to the current window (a fixed 95% point of chi-square with one degree of freedom, not
+        the decision threshold, so the anchor's history does not depend on it).
+    moment_bias_nmm : float
+        Allowance [N*mm] for a constant bias of the decoupled contact moment, which moves the
+        anchor's fitted location by ``bias / |F|`` and cancels in the increment
+        (:mod:`.increment`).  Default: the size of that error on the physics twin's calibration
+        draws (a 10-20 g load at a hold is placed 2.5-5 mm off by the single-contact fit,
+        ``|F| Delta s`` 0.5 N*mm; docs/two-contacts.md); the estimator's own ``NoiseModel``
+        allows 0.06 N*mm (``model_offset_rel`` times the offsets and tensions).
+    motion_mm : float
+        Spread [mm] of every cable's displacement over the window (the largest minus the
+        smallest of its four quarter-means) that marks the robot as moving: an actuator moved
+        (no increment test while it moves).  A load at a hold moves only the force-controlled
+        cables, so one steady cable is enough for a test.
     min_force_n : float
         Smallest resultant [N] the test runs on (below it there is nothing to split).
     s2_starts : tuple of float
@@ -80,6 +112,10 @@ class TwoContactOptions:
 
     window_s: float = 0.5
     threshold: float = 98.9
+    increment_threshold: float = 9.0
+    in_place_d2: float = 3.84
+    moment_bias_nmm: float = 0.5
+    motion_mm: float = 0.02
     change_n: float = 0.03
     min_force_n: float = 0.02
     s2_starts: tuple[float, ...] = (0.3, 0.7)
@@ -87,12 +123,15 @@ class TwoContactOptions:
     identifiable_std_mm: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("window_s", "min_force_n", "identifiable_std_mm", "change_n"):
+        for name in ("window_s", "min_force_n", "identifiable_std_mm", "change_n", "in_place_d2", "motion_mm"):
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
                 raise InputError(f"TwoContactOptions.{name} = {v!r} must be a positive number")
-        if not np.isfinite(self.threshold):
-            raise InputError(f"TwoContactOptions.threshold = {self.threshold!r} must be finite")
+        if not np.isfinite(self.moment_bias_nmm) or self.moment_bias_nmm < 0:
+            raise InputError(f"TwoContactOptions.moment_bias_nmm = {self.moment_bias_nmm!r} must be >= 0 [N*mm]")
+        for name in ("threshold", "increment_threshold"):
+            if not np.isfinite(getattr(self, name)):
+                raise InputError(f"TwoContactOptions.{name} = {getattr(self, name)!r} must be finite")
         if not self.s2_starts or any(not (0.0 < u < 1.0) for u in self.s2_starts):
             raise InputError(f"TwoContactOptions.s2_starts = {self.s2_starts!r} must be fractions in (0, 1)")
         if int(self.max_iterations) < 1:
@@ -106,9 +145,9 @@ class TwoContactEstimate:
     Attributes
     ----------
     t : float  end of the window [s]
-    statistic : float  ``Lambda = chi2_1 - chi2_2`` (may be negative: two in-plane contacts
-        cannot explain an out-of-plane wrench)
-    probability : float  ``P(two)`` in [0, 1]
+    statistic : float  the window GLR's ``Lambda = chi2_1 - chi2_2`` (may be negative: two
+        in-plane contacts cannot explain an out-of-plane wrench)
+    probability : float  ``P(two)`` in [0, 1], from the test named by ``source``
     resultant : ndarray (3,)  the resultant contact force [N], base frame: the window's mean
         decoupled force (measured directly)
     resultant_cov : ndarray (3, 3)  its covariance [N^2] (the window's noise of the force block)
@@ -121,6 +160,8 @@ class TwoContactEstimate:
     sequential : bool  the pair comes from the sequential fit: it rests on the assumption that the
         contact known before the change did not change (nothing in one window tests it)
     one, two : FitResult  the fits (``two``: the sequential fit where there is one)
+    source : str  which test gave ``probability``: ``"increment"`` or ``"glr"``
+    increment : IncrementOutcome or None  the increment test's outcome (``statistic`` its ``d^2``)
     """
 
     t: float
@@ -137,6 +178,8 @@ class TwoContactEstimate:
     sequential: bool
     one: FitResult
     two: FitResult
+    source: str = "glr"
+    increment: IncrementOutcome | None = None
 
 
 class TwoContactDetector:
@@ -160,7 +203,8 @@ class TwoContactDetector:
         self.failed_windows = 0
         self._one_prev: np.ndarray | None = None
         self._two_prev: np.ndarray | None = None
-        self._anchor: tuple[np.ndarray, np.ndarray] | None = None  # [Fx, Fz, s_c] and covariance
+        o = self.options
+        self.increment = IncrementTest(self.two_model, o.change_n, o.in_place_d2, o.moment_bias_nmm, o.max_iterations)
         self._resultant_cov = np.zeros((3, 3))
         self._reset_window()
 
@@ -173,7 +217,7 @@ class TwoContactDetector:
         """Forget the window and the fits (a contact ended)."""
         self.last = None
         self._one_prev = self._two_prev = None
-        self._anchor = None
+        self.increment.reset()
         self._reset_window()
 
     def _reset_window(self) -> None:
@@ -183,6 +227,7 @@ class TwoContactDetector:
         self._n_ft = 0
         self._d = np.zeros(nc)
         self._n_enc = 0
+        self._d_blocks: list[tuple[float, np.ndarray]] = []  # (t, block mean) for the motion test
         self._T = np.zeros(nc)
         self._n_up = 0
 
@@ -214,6 +259,7 @@ class TwoContactDetector:
         if displacement is not None and n_encoder > 0:
             self._d += n_encoder * np.asarray(displacement, float)
             self._n_enc += int(n_encoder)
+            self._d_blocks.append((float(t), np.asarray(displacement, float)))
         self._n_up += 1
         if self._t0 is None:
             self._t0 = float(t)
@@ -234,6 +280,18 @@ class TwoContactDetector:
         return est
 
     # ------------------------------------------------------------------ the test
+    def _moving(self) -> bool:
+        """Every cable's displacement spread over the window's quarters exceeds ``motion_mm``
+        (no encoder blocks: taken as still)."""
+        if len(self._d_blocks) < 4:
+            return False
+        t = np.array([b[0] for b in self._d_blocks])
+        d = np.array([b[1] for b in self._d_blocks])
+        q = np.minimum((4 * (t - t[0]) / max(t[-1] - t[0], 1e-12)).astype(int), 3)
+        means = np.array([d[q == k].mean(axis=0) for k in range(4) if (q == k).any()])
+        spread = means.max(axis=0) - means.min(axis=0)
+        return bool(np.min(spread) > self.options.motion_mm)
+
     def _measurement(self) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], np.ndarray, np.ndarray]:
         m = self.model
         nc = self.n_cables
@@ -290,6 +348,7 @@ class TwoContactDetector:
         z, R, streams, T, C = self._measurement()
         F_base = (self._w[:3] / self._n_ft) @ m._R
         if np.linalg.norm(F_base) < opt.min_force_n:
+            self.increment.reset()  # nothing held: the anchor is gone
             return None
         L = m.chain.length
         fresh = m.layout.pack(F_base, 0.5 * L, np.zeros(self.n_cables))
@@ -335,10 +394,15 @@ class TwoContactDetector:
             return None
         self._two_prev = two.p
         lam = float(one.chi2 - two.chi2)
-        prob = float(1.0 / (1.0 + np.exp(-np.clip((lam - opt.threshold) / 2.0, -700.0, 700.0))))
+        inc = self.increment.update(one, m.layout.s_c, self._moving(), z, R, streams, T, C)
+        if inc.state == "no_anchor":
+            source, score = "glr", lam - opt.threshold
+        else:
+            source, score = "increment", inc.statistic - opt.increment_threshold
+        prob = float(1.0 / (1.0 + np.exp(-np.clip(score / 2.0, -700.0, 700.0))))
         # the resultant is measured directly: the window's mean decoupled force and its noise
         cov_one = self._resultant_cov
-        seq = self._sequential(z, R, streams, T, C, one)
+        seq = inc.fit
         pair = two if seq is None else seq
         # both contacts individually only where the fit's information pins both locations
         # (the rank test on the fit's whole information, eta included: a location along an
@@ -372,49 +436,7 @@ class TwoContactDetector:
             sequential=seq is not None,
             one=one,
             two=pair,
+            source=source,
+            increment=inc,
         )
         return self.last
-
-    def _sequential(self, z, R, streams, T, C, one: FitResult) -> FitResult | None:
-        """The two-contact fit with the anchor as a known contact, once the in-plane resultant
-        has moved ``change_n`` from it; otherwise the anchor follows this window's single contact."""
-        opt = self.options
-        lay = self.model.layout
-        cur = one.p[[0, 2, lay.s_c]]
-        cur_cov = one.cov[np.ix_([0, 2, lay.s_c], [0, 2, lay.s_c])]
-        a = self._anchor
-        if a is None or np.linalg.norm(cur[:2] - a[0][:2]) < opt.change_n:
-            if one.converged and np.all(np.diag(cur_cov) > 0):
-                self._anchor = (cur, cur_cov)
-            return None
-        am, ac = a
-        dF = cur[:2] - am[:2]
-        L = self.model.chain.length
-        # the new contact's start: the moment it adds, about the equivalent points
-        s_new = float(
-            np.clip((np.linalg.norm(cur[:2]) * cur[2] - np.linalg.norm(am[:2]) * am[2]) / np.linalg.norm(dF), 0.0, L)
-        )
-        gap = MIN_SEPARATION_MM + 0.2
-        known = 1 if s_new > am[2] else 0  # the anchor is the distal contact unless the new one lies beyond it
-        s_new = max(s_new, am[2] + gap) if known == 1 else min(s_new, am[2] - gap)
-        if not (0.0 <= s_new <= L):
-            return None
-        first, second = (am, np.r_[dF, s_new]) if known == 0 else (np.r_[dF, s_new], am)
-        p0 = np.concatenate([first, second, one.p[lay.eta]])
-        try:
-            return fit_two_contacts(
-                self.two_model,
-                z,
-                T,
-                R,
-                p0,
-                streams,
-                max_iterations=opt.max_iterations,
-                rtol=_RTOL,
-                known=am,
-                known_cov=ac,
-                known_contact=known,
-                rows_map=C,
-            )
-        except InputError:
-            return None
