@@ -17,10 +17,15 @@ Figures (per scenario and estimator, each the ensemble mean; ``<key>_worst`` the
 largest error, coverage farthest from 0.95): ``force_err_g``, ``s_c_err_mm``, ``tip_err_mm``,
 ``coverage95_force``, ``coverage95_s_c``, ``nees`` with its chi-square 95% band for the pooled
 count (``nees_band_lo``, ``nees_band_hi``, treating samples as independent), ``mismatch_frac``,
-and the multi-contact rates: ``multi_detect`` (the fraction of estimates with two or more true
-contacts that the estimator flags ``nis-mismatch``: the estimators have no multi-contact
-detector of their own, so their model-mismatch flag stands for it) and ``multi_false_alarm``
-(flagged with at most one true contact).  The last line is JSON keyed by scenario, then
+and the multi-contact rates: ``multi_detect`` and ``multi_false_alarm``.  For the online filters
+(``ukf``, ``ekf``, ``*_notorque``) on the scenarios of ``benchmarks/bench_two_contacts.py``
+they come from the two-contact detector (``FilterOptions.two_contact``; its increment test and
+window GLR, :mod:`bayes_proprio.models.multicontact`), replayed once per member on the filter's
+inputs: ``multi_detect`` the fraction of rows with two true contacts of at least 10 g each where
+``P(two) > 0.5``, ``multi_false_alarm`` the fraction of rows with one true contact acting where
+it is (``--no-two-contact-detector`` leaves it out).  Otherwise, and for Algorithm 1 and the
+smoother, they are the ``nis-mismatch`` flag's (rows with two or more true contacts flagged;
+rows with at most one), the smoother having none.  ``multi_source`` (top level) names which.  The last line is JSON keyed by scenario, then
 estimator, with ``"physics": "exact"``.
 """
 
@@ -81,8 +86,30 @@ def _multi(series, res) -> dict[str, float]:
     }
 
 
-def evaluate(res, estimators, side: float | None = None) -> dict:
-    """Every estimator on one simulated run (exact or BCM), scored against its truth."""
+#: Estimators that carry the two-contact detector (``FilterOptions.two_contact``).
+DETECTOR_ESTIMATORS = ("ukf", "ekf", "ukf_notorque", "ekf_notorque")
+
+
+def _detector_rates(res, samples, side: float) -> dict[str, float]:
+    """The two-contact detector replayed on the filter's inputs, its rates against the truth."""
+    from .bench_two_contacts import SINGLE, TWO, replay, truth_rows
+
+    if res.scenario.name not in (*SINGLE, TWO):
+        return {}
+    rows = replay(res.design, samples, side)
+    tr = truth_rows(res.truth, rows["t"])
+    flag = rows["probability"] > 0.5
+    two, one = tr["truth_two_10g"], tr["truth_contact"] & (tr["truth_n"] <= 1)
+    nan = float("nan")
+    return {
+        "multi_detect": float(flag[two].mean()) if two.any() else nan,
+        "multi_false_alarm": float(flag[one].mean()) if one.any() else nan,
+    }
+
+
+def evaluate(res, estimators, side: float | None = None, detector: bool = False) -> dict:
+    """Every estimator on one simulated run (exact or BCM), scored against its truth; with
+    ``detector`` the filters' multi-contact rates from the two-contact detector."""
     samples = samples_of(res)
     if res.metadata().get("physics") == "exact":
         samples = rig_corrected(res, samples)
@@ -90,11 +117,14 @@ def evaluate(res, estimators, side: float | None = None) -> dict:
     sides = res.truth.contact_sides
     side = side if side is not None else (float(sides[0]) if len(sides) else -1.0)
     out = {}
+    det = _detector_rates(res, samples, side) if detector and any(e in DETECTOR_ESTIMATORS for e in estimators) else {}
     for est in estimators:
         t0 = time.perf_counter()
         ser = estimator_series(est, res.design, samples, side)
         m = score(ser, truth)
         m.update(_multi(ser, res))
+        if det and est in DETECTOR_ESTIMATORS:
+            m.update(det)
         for k in KEYS:  # every figure named, NaN where the estimator has none (no covariance, no NIS)
             m.setdefault(k, float("nan"))
         m["run_s"] = time.perf_counter() - t0
@@ -102,7 +132,7 @@ def evaluate(res, estimators, side: float | None = None) -> dict:
     return out
 
 
-def member_job(member, scenario_name: str, duration: float | None, estimators) -> dict:
+def member_job(member, scenario_name: str, duration: float | None, estimators, detector: bool = True) -> dict:
     """One ensemble member: simulate it on the exact twin and score every estimator (picklable).
 
     A member whose exact chain cannot be solved (its reference state, or fewer than two states)
@@ -119,17 +149,17 @@ def member_job(member, scenario_name: str, duration: float | None, estimators) -
     except BayesProprioError as exc:
         return {"_failed": f"member {member.index}: {type(exc).__name__}: {exc}"}
     t_sim = time.perf_counter() - t0
-    out = evaluate(res, estimators)
+    out = evaluate(res, estimators, detector=detector)
     out["_simulate_s"] = t_sim
     out["_failed_states"] = int(res.n_failed)
     return out
 
 
-def bcm_job(scenario_name: str, duration: float | None, estimators) -> dict:
+def bcm_job(scenario_name: str, duration: float | None, estimators, detector: bool = True) -> dict:
     from bayes_proprio.twin import load_scenario, simulate
 
     res = simulate(load_scenario(scenario_name), duration_s=duration)
-    return evaluate(res, estimators)
+    return evaluate(res, estimators, detector=detector)
 
 
 def _nees_band(nees_count_total: float) -> tuple[float, float]:
@@ -159,7 +189,14 @@ def aggregate(members: list[dict], estimators) -> dict:
 
 
 def run(
-    scenarios, n_members: int, seed: int, duration: float | None, estimators, workers: int, with_bcm: bool = True
+    scenarios,
+    n_members: int,
+    seed: int,
+    duration: float | None,
+    estimators,
+    workers: int,
+    with_bcm: bool = True,
+    detector: bool = True,
 ) -> dict:
     from concurrent.futures import ProcessPoolExecutor
 
@@ -167,10 +204,10 @@ def run(
     from bayes_proprio.twin.ensemble import draw_members, run_ensemble
 
     t0 = time.perf_counter()
-    res: dict = {"physics": "exact"}
+    res: dict = {"physics": "exact", "multi_source": _multi_source(estimators, detector)}
     for name in scenarios:
         members = draw_members(load_scenario(name), n_members, seed)
-        done = run_ensemble(member_job, members, name, duration, tuple(estimators), workers=workers)
+        done = run_ensemble(member_job, members, name, duration, tuple(estimators), detector, workers=workers)
         per = [p for p in done if "_failed" not in p]
         failed = [p["_failed"] for p in done if "_failed" in p]
         if not per:
@@ -182,11 +219,10 @@ def run(
     if with_bcm:
         if workers > 1 and len(scenarios) > 1:
             with ProcessPoolExecutor(max_workers=workers) as ex:
-                bcm = list(
-                    ex.map(bcm_job, scenarios, [duration] * len(scenarios), [tuple(estimators)] * len(scenarios))
-                )
+                k = len(scenarios)
+                bcm = list(ex.map(bcm_job, scenarios, [duration] * k, [tuple(estimators)] * k, [detector] * k))
         else:
-            bcm = [bcm_job(n, duration, tuple(estimators)) for n in scenarios]
+            bcm = [bcm_job(n, duration, tuple(estimators), detector) for n in scenarios]
         res["bcm"] = {
             n: {
                 e: {k: (round(v, 4) if isinstance(v, float) and math.isfinite(v) else v) for k, v in b[e].items()}
@@ -205,10 +241,19 @@ def run(
     return res
 
 
+def _multi_source(estimators, detector: bool) -> dict[str, str]:
+    """Which signal gives every estimator's ``multi_detect`` / ``multi_false_alarm``."""
+    on = "two-contact detector (increment test + window GLR, models/multicontact.py; bench_two_contacts scenarios)"
+    return {
+        e: on if detector and e in DETECTOR_ESTIMATORS else ("none" if e.startswith("smoother") else "nis-mismatch")
+        for e in estimators
+    }
+
+
 def print_table(res: dict) -> None:
     print(f"{'scenario':22s} {'twin':5s} {'estimator':14s} " + " ".join(f"{k[:12]:>12s}" for k in KEYS))
     for name, per in res.items():
-        if name in ("physics", "bcm") or name.startswith("_"):
+        if name in ("physics", "bcm", "multi_source") or name.startswith("_"):
             continue
         for twin, rows in (("exact", per), ("bcm", res.get("bcm", {}).get(name, {}))):
             for est, m in rows.items():
@@ -236,13 +281,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=None, help="override every scenario's duration [s]")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     p.add_argument("--no-bcm", action="store_true", help="leave out the BCM twin's rows")
+    p.add_argument(
+        "--no-two-contact-detector",
+        action="store_true",
+        help="the filters' multi-contact rates from their nis-mismatch flag, not the two-contact detector",
+    )
     p.add_argument("--out", default=None, help="folder for the JSON figures (default: out/bench)")
     a = p.parse_args(argv)
     names = a.scenario or (list(QUICK_SCENARIOS) if a.quick else scenario_names())
     n = a.ensemble or (2 if a.quick else 8)
     duration = a.duration or (QUICK_DURATION_S if a.quick else None)
     est = tuple(a.estimator) if a.estimator else (QUICK_ESTIMATORS if a.quick else ESTIMATORS)
-    res = run(names, n, a.seed, duration, est, a.workers, with_bcm=not a.no_bcm)
+    res = run(names, n, a.seed, duration, est, a.workers, with_bcm=not a.no_bcm, detector=not a.no_two_contact_detector)
     print_table(res)
     print(emit("accuracy_exact", res, a.out))
     return 0

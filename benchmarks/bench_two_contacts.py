@@ -6,16 +6,20 @@ For every scenario, ``--draws N`` members of its ``[exact.ensemble]`` are drawn 
 and the two-contact detector (:mod:`bayes_proprio.models.multicontact`) is run on the online
 filter's inputs (:func:`replay`: the filter's block means, decoupling, slack rule and contact
 test, without the filter itself, which costs ~5x the detector on these 1.6 kHz streams).  Every
-update (a row of the filter's estimates) carries the statistic ``Lambda`` of the last window.
+update (a row of the filter's estimates) carries the last window's statistics: the increment
+test's ``d^2`` (:mod:`bayes_proprio.models.increment`) where it decided (an anchor existed), the
+window GLR's ``Lambda`` where it did (a contact's first window).
 
-The threshold ``Lambda*`` for a false-alarm rate ``alpha`` (``--alpha``, default 0.05) is the
-smallest value at which *every* single-contact scenario flags at most ``alpha`` of its rows in
-contact (true contact acting), pooled over its draws: the largest of the per-scenario
-``1 - alpha`` quantiles.  It is set on the draws of ``--seed`` and, with ``--test-seed``,
-applied to fresh draws of that seed, where the rates are measured; without it the rates are
-in-sample.
+The increment threshold ``d^2*`` for a false-alarm rate ``alpha`` (``--alpha``, default 0.05) is
+the smallest value (and at least the detector's ``in_place_d2``) at which *every* single-contact
+scenario flags at most ``alpha`` of its rows in contact (true contact acting), pooled over its
+draws, the GLR's rows counted at the GLR's own threshold (``TwoContactOptions.threshold``).  It
+is set on the draws of ``--seed`` and, with ``--test-seed``, applied to fresh draws of that seed,
+where the rates are measured; without it the rates are in-sample.
 
-``--curve`` gives the test draws' rates at further thresholds (an operating curve).
+``--curve`` gives the test draws' rates at further increment thresholds (an operating curve).
+``--cache DIR`` keeps the simulated members (samples and truth), so that a rerun replays the
+detector without the twin.
 
 Figures: per scenario ``false_alarm`` (rows with at most one true contact, flagged), and for
 ``two_contacts`` also ``detect`` (rows where two true contacts of at least 10 g each act,
@@ -24,7 +28,7 @@ window identified the pair (``pair_identifiable_frac``), its location errors
 (``pair_s_err_mm``, distal then proximal), the share within 1 mm and the 95% intervals'
 coverage.  The last line is JSON.
 
-    PYTHONPATH=$PWD .venv/bin/python -m benchmarks.bench_two_contacts --draws 2 --seed 1 --test-seed 2
+    PYTHONPATH=$PWD .venv/bin/python -m benchmarks.bench_two_contacts --draws 4 --seed 1 --test-seed 2
 """
 
 from __future__ import annotations
@@ -80,7 +84,7 @@ def replay(design, samples, side: float, options=None) -> dict:
     wrench, disp = BlockMean(6), BlockMean(design.n_cables)
     info: dict[int, np.ndarray] = {}
     tension = None
-    t_out, lam, inc, src, on, pair_s, pair_int, ident = [], [], [], [], [], [], [], []
+    t_out, lam, inc, src, prob, on, pair_s, pair_int, ident = [], [], [], [], [], [], [], [], []
     for smp in samples:
         if smp.stream is Stream.WRENCH:
             if tension is not None:
@@ -105,6 +109,7 @@ def replay(design, samples, side: float, options=None) -> dict:
                 lam.append(last.statistic if have else np.nan)
                 inc.append(last.increment.statistic if have and last.increment is not None else np.nan)
                 src.append(last.source == "increment" if have else False)
+                prob.append(last.probability if have else 0.0)
                 on.append(contact.in_contact)
                 ident.append(bool(have and last.identifiable))
                 pair_s.append(last.s if have else np.full(2, np.nan))
@@ -115,7 +120,7 @@ def replay(design, samples, side: float, options=None) -> dict:
         "statistic": np.asarray(lam, float),
         "increment_statistic": np.asarray(inc, float),
         "from_increment": np.asarray(src, bool),
-        "glr_threshold": det.options.threshold,
+        "probability": np.asarray(prob, float),
         "in_contact_est": np.asarray(on, bool),
         "failed_windows": det.failed_windows,
         "identifiable": np.asarray(ident, bool),
@@ -155,19 +160,22 @@ def member_rows(scenario_name: str, member, duration: float | None, cache: str |
     design, samples, tr = _simulated(scenario_name, member, duration, cache)
     side = float(tr.contact_sides[0]) if len(tr.contact_sides) else -1.0
     out = replay(design, samples, side)
-    i = np.clip(np.searchsorted(tr.t, out["t"], side="right") - 1, 0, len(tr.t) - 1)
-    mag = np.linalg.norm(tr.contact_forces[i], axis=2)  # (n, K) [N]
-    out.update(
-        scenario=scenario_name,
-        member=int(member.index),
-        truth_contact=np.asarray(tr.in_contact[i], bool),
-        truth_n=np.asarray(tr.n_contacts[i], int),
-        truth_two_10g=(mag >= MIN_EACH_N).sum(axis=1) >= 2,
-        # the acting contacts' locations, distal first (NaN where fewer act)
-        truth_s=-np.sort(-np.where(mag > 0, tr.contact_s_c[i], -np.inf), axis=1)[:, :2],
-        wall_s=time.perf_counter() - t0,
-    )
+    out.update(truth_rows(tr, out["t"]), scenario=scenario_name, member=int(member.index))
+    out["wall_s"] = time.perf_counter() - t0
     return out
+
+
+def truth_rows(tr, t: np.ndarray) -> dict:
+    """The truth at the replay's rows ``t``: a contact acts, how many, two of at least 10 g each,
+    and the acting contacts' locations (distal first, NaN where fewer act)."""
+    i = np.clip(np.searchsorted(tr.t, t, side="right") - 1, 0, len(tr.t) - 1)
+    mag = np.linalg.norm(tr.contact_forces[i], axis=2)  # (n, K) [N]
+    return {
+        "truth_contact": np.asarray(tr.in_contact[i], bool),
+        "truth_n": np.asarray(tr.n_contacts[i], int),
+        "truth_two_10g": (mag >= MIN_EACH_N).sum(axis=1) >= 2,
+        "truth_s": -np.sort(-np.where(mag > 0, tr.contact_s_c[i], -np.inf), axis=1)[:, :2],
+    }
 
 
 def _job(args):
@@ -187,51 +195,57 @@ def simulate_all(
         return list(pool.map(_job, jobs))
 
 
-def flagged(rows: dict, threshold: float) -> np.ndarray:
+def flagged(rows: dict, threshold: float, glr_threshold: float) -> np.ndarray:
     """Rows where the detector says two: the increment test's ``d^2`` above ``threshold`` where
-    it decided, the window GLR's ``Lambda`` above its own threshold (the detector's option)
-    before an anchor existed."""
+    it decided, the window GLR's ``Lambda`` above ``glr_threshold`` where that did."""
     inc = np.where(np.isfinite(rows["increment_statistic"]), rows["increment_statistic"], -np.inf)
     lam = np.where(np.isfinite(rows["statistic"]), rows["statistic"], -np.inf)
-    return np.where(rows["from_increment"], inc > threshold, lam > rows["glr_threshold"])
+    return np.where(rows["from_increment"], inc > threshold, lam > glr_threshold)
 
 
-def threshold_for(runs: list[dict], alpha: float, floor: float) -> tuple[float, dict]:
-    """The smallest ``d^2*`` (at least ``floor``) with at most ``alpha`` false alarms on every
-    single-contact scenario, the GLR's rows counted at its own threshold; per scenario the
-    smallest value it allows (inf: the GLR's rows alone exceed ``alpha``)."""
-    per = {}
-    for name in {r["scenario"] for r in runs if r["scenario"] in SINGLE}:
+def _largest_allowed(vals: np.ndarray, allowed: int) -> float:
+    """The smallest threshold that leaves at most ``allowed`` of ``vals`` strictly above it."""
+    vals = np.sort(vals[np.isfinite(vals)])[::-1]
+    if allowed < 0:
+        return float("inf")
+    return float(vals[allowed]) if allowed < vals.size else float("-inf")
+
+
+def threshold_for(runs: list[dict], alpha: float, floor: float, glr_share: float) -> tuple[float, float, dict]:
+    """``(d2*, Lambda*)`` for at most ``alpha`` false alarms on every single-contact scenario
+    (rows in contact, pooled over the draws): the GLR's rows get ``glr_share`` of the budget
+    (``Lambda*`` the smallest that keeps them there on every scenario, at least 0), the
+    increment test's rows the rest (``d2*`` the smallest, at least ``floor``).  Per scenario the
+    values each allows (inf: the budget is exceeded whatever the threshold)."""
+    per: dict[str, dict] = {}
+    names = sorted({r["scenario"] for r in runs if r["scenario"] in SINGLE})
+    for name in names:
         rs = [r for r in runs if r["scenario"] == name]
-        sel = [r["truth_contact"] for r in rs]
-        n = int(sum(m.sum() for m in sel))
-        glr = int(sum((flagged(r, np.inf) & m).sum() for r, m in zip(rs, sel)))
-        vals = np.sort(
-            np.concatenate(
-                [r["increment_statistic"][m & r["from_increment"] & np.isfinite(r["increment_statistic"])] for r, m in zip(rs, sel)]
-            )
-        )[::-1]
-        allowed = int(np.floor(alpha * n)) - glr
-        if allowed < 0:
-            per[name] = float("inf")
-        elif allowed >= vals.size:
-            per[name] = float("-inf")
-        else:
-            per[name] = float(vals[allowed])
-    return max(floor, *per.values()), per
+        n = int(sum(r["truth_contact"].sum() for r in rs))
+        glr = np.concatenate([r["statistic"][r["truth_contact"] & ~r["from_increment"]] for r in rs])
+        per[name] = {"rows": n, "glr": _largest_allowed(glr, int(np.floor(glr_share * alpha * n)))}
+    lam = max(0.0, *(p["glr"] for p in per.values()))
+    for name in names:
+        rs = [r for r in runs if r["scenario"] == name]
+        n = per[name]["rows"]
+        used = int(sum((flagged(r, np.inf, lam) & r["truth_contact"]).sum() for r in rs))
+        inc = np.concatenate([r["increment_statistic"][r["truth_contact"] & r["from_increment"]] for r in rs])
+        per[name]["increment"] = _largest_allowed(inc, int(np.floor(alpha * n)) - used)
+    d2 = max(floor, *(p["increment"] for p in per.values()))
+    return d2, lam, per
 
 
-def rates(runs: list[dict], threshold: float) -> dict:
+def rates(runs: list[dict], threshold: float, glr_threshold: float) -> dict:
     out: dict[str, dict] = {}
     for name in sorted({r["scenario"] for r in runs}):
         rs = [r for r in runs if r["scenario"] == name]
-        fa_rows = np.concatenate([flagged(r, threshold)[r["truth_contact"] & (r["truth_n"] <= 1)] for r in rs])
+        fa_rows = np.concatenate([flagged(r, threshold, glr_threshold)[r["truth_contact"] & (r["truth_n"] <= 1)] for r in rs])
         d = {
             "draws": len(rs),
             "false_alarm": float(fa_rows.mean()) if fa_rows.size else float("nan"),
             "false_alarm_rows": int(fa_rows.size),
         }
-        two = np.concatenate([flagged(r, threshold)[r["truth_two_10g"]] for r in rs])
+        two = np.concatenate([flagged(r, threshold, glr_threshold)[r["truth_two_10g"]] for r in rs])
         if two.size:
             d["detect"] = float(two.mean())
             d["detect_rows"] = int(two.size)
@@ -285,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
         default=[4.0, 9.0, 16.0, 25.0, 50.0, 100.0],
         help="further increment thresholds d2* at which the test draws' rates are given (an operating curve)",
     )
+    ap.add_argument("--glr-share", type=float, default=0.5, help="share of the false-alarm budget given to the GLR")
+    ap.add_argument("--save-rows", default=None, help="write every member's per-row statistics and truth to this .npz")
     ap.add_argument("--cache", default=None, help="directory keeping the simulated members (reruns skip the twin)")
     a = ap.parse_args(argv)
     from bayes_proprio.models.multicontact import TwoContactOptions
@@ -292,16 +308,28 @@ def main(argv: list[str] | None = None) -> int:
     opt = TwoContactOptions()
     t0 = time.perf_counter()
     cal = simulate_all(a.scenarios, a.draws, a.seed, a.duration, a.workers, a.cache)
-    thr, per = threshold_for(cal, a.alpha, opt.in_place_d2)
+    thr, lam, per = threshold_for(cal, a.alpha, opt.in_place_d2, a.glr_share)
     test = (
         cal
         if a.test_seed is None
         else simulate_all(a.scenarios, a.draws, a.test_seed, a.duration, a.workers, a.cache)
     )
+    if a.save_rows:
+        keys = ("t", "statistic", "increment_statistic", "from_increment", "probability", "truth_contact", "truth_n", "truth_two_10g")
+        np.savez_compressed(
+            a.save_rows,
+            **{
+                f"{which}/{r['scenario']}/{r['member']}/{k}": r[k]
+                for which, runs in (("calibration", cal), ("test", test))
+                for r in runs
+                for k in keys
+            },
+        )
     fig = {
         "physics": "exact",
         "detector": "increment test (models/increment.py) where an anchor exists, window GLR before",
-        "glr_threshold": opt.threshold,
+        "glr_threshold": lam,
+        "glr_share": a.glr_share,
         "in_place_d2": opt.in_place_d2,
         "alpha": a.alpha,
         "threshold": thr,
@@ -310,17 +338,17 @@ def main(argv: list[str] | None = None) -> int:
         "test_seed": a.test_seed,
         "draws_per_scenario": a.draws,
         "in_sample": a.test_seed is None,
-        "calibration": rates(cal, thr),
-        "test": rates(test, thr),
+        "calibration": rates(cal, thr, lam),
+        "test": rates(test, thr, lam),
         "curve": {
-            f"{c:g}": {k: {q: v[q] for q in ("false_alarm", "detect") if q in v} for k, v in rates(test, c).items()}
+            f"{c:g}": {k: {q: v[q] for q in ("false_alarm", "detect") if q in v} for k, v in rates(test, c, lam).items()}
             for c in a.curve
         },
         "wall_s": time.perf_counter() - t0,
         "machine": machine(),
     }
     print(
-        f"threshold d2* = {thr:.2f} for {a.alpha:.0%} false alarms per single-contact scenario "
+        f"thresholds d2* = {thr:.2f}, Lambda* = {lam:.2f} for {a.alpha:.0%} false alarms per single-contact scenario "
         f"({a.draws} draws each, seed {a.seed})"
     )
     for name, d in fig["test"].items():

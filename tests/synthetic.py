@@ -25,7 +25,8 @@ def stream(
     hold_after=None,
     walk=None,
 ):
-    """contacts: list of (force (3,), s_c, side).  Cable pulled 0 -> pull over ``ramp`` s, then held.
+    """contacts: list of (force (3,), s_c, side[, onset]) (a contact's own onset [s], default
+    ``onset``).  Cable pulled 0 -> pull over ``ramp`` s, then held.
 
     walk: optional ``(sigma_force (3,) [N/sqrt(s)], sigma_s_c [mm/sqrt(s)])``: from the onset on,
     the first contact's force and location walk as the filter's process model says (Brownian at
@@ -41,7 +42,7 @@ def stream(
     F = np.zeros((len(ts), K, 3))
     S = np.zeros((len(ts), K))
     side = np.ones((len(ts), K))
-    for k, (f, s, sd) in enumerate(contacts):
+    for k, (f, s, sd, *_) in enumerate(contacts):
         F[:, k] = f
         S[:, k] = s
         side[:, k] = sd
@@ -52,7 +53,11 @@ def stream(
         path = np.cumsum(steps, axis=0)
         F[:, 0] += path[:, :3]
         S[:, 0] += path[:, 3]
-    inc = np.repeat(on[:, None], K, axis=1) if contacts else np.zeros((len(ts), 1), bool)
+    inc = (
+        np.column_stack([ts >= (c[3] if len(c) > 3 else onset) for c in contacts])
+        if contacts
+        else np.zeros((len(ts), 1), bool)
+    )
     b = truth.solve_displacement_batch(D, F, S, in_contact=inc, side=side)
     if not b.converged.all():
         raise RuntimeError("synthetic truth did not converge")

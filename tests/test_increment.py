@@ -20,8 +20,8 @@ T_HOLD = np.array([4.3, 0.2])
 ETA = np.array([0.93, -0.92])
 RATE = 200.0  # updates/s
 N_FT = 35  # F/T samples per update (7 kHz)
-#: A decision threshold for these tests, independent of the calibrated default.
-OPT = TwoContactOptions(increment_threshold=9.0)
+#: The detector as shipped (its thresholds calibrated on the physics twin).
+OPT = TwoContactOptions()
 
 
 @pytest.fixture(scope="module")
@@ -66,11 +66,13 @@ def test_a_second_contact_appearing_while_one_is_held_is_detected_and_kept(model
     first = f.window(one(model, 20, 16))
     assert first.source == "glr" and first.increment.state == "no_anchor"  # nothing held before
     held = f.window(one(model, 20, 16))
-    assert held.source == "increment" and held.increment.state == "anchor" and held.probability < 0.05
+    # no change from the anchor: no increment (d2 = 0), one contact
+    assert held.source == "increment" and held.increment.state == "anchor" and held.increment.statistic == 0.0
+    assert held.probability == pytest.approx(1.0 / (1.0 + np.exp(OPT.increment_threshold / 2.0)))
     for _ in range(2):  # the state lasts while the second contact does, each window re-tested
         r = f.window(two(model, 20, 16, 10, 8))
         inc = r.increment
-        assert inc.state == "tested" and inc.frozen and r.probability > 0.5
+        assert r.source == "increment" and inc.state == "tested" and inc.frozen and r.probability > 0.5
         # located as one contact beside the anchor, within its standard deviation
         assert abs(inc.s_increment - 8.0) < max(1.0, 2 * inc.sd) and abs(inc.s_anchor - 16.0) < 0.5
         assert inc.statistic > OPT.increment_threshold
@@ -79,7 +81,7 @@ def test_a_second_contact_appearing_while_one_is_held_is_detected_and_kept(model
         # so the pair is reported only as the resultant: r.identifiable is the 1 mm rule's)
         np.testing.assert_allclose(inc.fit.p[[0, 3]], [-20 * GRAM_FORCE_N, -10 * GRAM_FORCE_N], atol=1.0 * GRAM_FORCE_N)
     back = f.window(one(model, 20, 16))  # the second contact left: the resultant is the anchor's
-    assert back.increment.state == "anchor" and not back.increment.frozen and back.probability < 0.05
+    assert back.increment.state == "anchor" and not back.increment.frozen and back.probability < 0.5
 
 
 def test_one_contact_growing_in_place_does_not_fire(model):
@@ -117,7 +119,7 @@ def test_a_weight_moved_to_a_new_place_is_no_increment(model):
     f.window(one(model, 20, 10))
     f.window(one(model, 20, 10))
     r = f.window(one(model, 20, 14))
-    assert r.increment.state == "anchor" and r.probability < 0.05
+    assert r.increment.state == "anchor" and r.probability < 0.5
     assert abs(r.equivalent_s_c - 14.0) < 1.0
 
 

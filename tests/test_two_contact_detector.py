@@ -117,14 +117,17 @@ def test_the_filter_carries_the_probability_and_the_session_stores_it(ncr, tmp_p
     from .synthetic import write_session
 
     F = np.array([-20 * GRAM_FORCE_N, 0.0, 0.0])
-    samples, _ = stream(ncr, duration=2.6, contacts=[(F, 21.9, -1.0), (F, 4.0, -1.0)], onset=1.0, ramp=0.5, seed=3)
-    est = OnlineEstimator(ncr, FilterOptions(two_contact=TwoContactOptions(threshold=10.0)))
+    # 20 g at 16 mm from 1 s, 20 g more at 8 mm from 2 s: the second appears while the first is held
+    contacts = [(F, 16.0, -1.0, 1.0), (F, 8.0, -1.0, 2.0)]
+    samples, _ = stream(ncr, duration=3.4, contacts=contacts, onset=1.0, ramp=0.5, seed=3)
+    est = OnlineEstimator(ncr, FilterOptions(two_contact=TwoContactOptions()))
     rows = list(est.run(samples))
     p = np.array([e.p_two_contacts for e in rows])
     on = np.array([e.in_contact for e in rows])
     assert np.isfinite(p).all() and (p[~on] == 0.0).all()
     t = np.array([e.t for e in rows])
-    late = on & (t > 2.2)
+    one, late = on & (t > 1.6) & (t < 2.0), on & (t > 2.8)
+    assert one.any() and (p[one] < 0.5).all()
     assert late.any() and (p[late] > 0.5).mean() > 0.9
     # without a detector the field says so
     plain = next(iter(OnlineEstimator(ncr, FilterOptions()).run(samples[:2000])), None)

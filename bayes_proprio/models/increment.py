@@ -37,7 +37,8 @@ The anchor's life (the history the test rests on):
   ones, and a window that is steady after a load step is tested at once): no test, since the model error of a changing shape is not the one the anchor was
   fitted with; an unfrozen anchor follows the window (a contact that slides along an obstacle,
   ``active_contact``, or a band stretched by the bending, ``force_3d``), a frozen one stays and
-  the last statistic is carried.  A second contact that appears during motion is therefore not
+  the last statistic is carried.  An anchor taken while the robot moved is replaced, untested,
+  by the first still window (a moving window's mean mixes shapes and loads);  A second contact that appears during motion is therefore not
   seen until the robot holds still with the anchor unfrozen, and then never (stated in
   ``docs/two-contacts.md``).
 
@@ -139,12 +140,14 @@ class IncrementTest:
         self.anchor: tuple[np.ndarray, np.ndarray] | None = None  # [Fx, Fz, s] [N, N, mm], covariance
         self.frozen = False
         self._last = 0.0
+        self._anchor_moving = False  # the anchor comes from a window in motion
 
-    def _set_anchor(self, cur: np.ndarray, cov: np.ndarray, one: FitResult) -> None:
+    def _set_anchor(self, cur: np.ndarray, cov: np.ndarray, one: FitResult, moving: bool) -> None:
         # a fit stopped by its iteration limit still gives the anchor: its parameters and their
         # covariance are what the next window's prior needs (its chi2 is not used)
         if np.all(np.diag(cov) > 0) and np.isfinite(cov).all() and np.isfinite(cur).all():
             self.anchor = (cur, cov)
+            self._anchor_moving = moving
         self.frozen = False
         self._last = 0.0
 
@@ -166,16 +169,16 @@ class IncrementTest:
         cur = one.p[idx]
         cov = one.cov[np.ix_(idx, idx)]
         if self.anchor is None:
-            self._set_anchor(cur, cov, one)
+            self._set_anchor(cur, cov, one, moving)
             return IncrementOutcome("no_anchor", float("nan"), False)
         am, ac = self.anchor
         dF = cur[:2] - am[:2]
-        if np.linalg.norm(dF) < self.change_n:
-            self._set_anchor(cur, cov, one)  # the second contact left, or nothing changed
+        if np.linalg.norm(dF) < self.change_n or (self._anchor_moving and not moving and not self.frozen):
+            self._set_anchor(cur, cov, one, moving)  # nothing changed, the second contact left, or the robot stopped
             return IncrementOutcome("anchor", 0.0, False)
         if moving:
             if not self.frozen:
-                self._set_anchor(cur, cov, one)
+                self._set_anchor(cur, cov, one, moving)
             return IncrementOutcome("motion", self._last, self.frozen)
         seq = self._sequential_fit(cur, one.p[s_index + 1 :], z, R, streams, tensions, rows_map)
         if seq is None:
@@ -200,7 +203,7 @@ class IncrementTest:
             float(np.sqrt(var)),
         )
         if d2 < self.in_place_d2:
-            self._set_anchor(cur, cov, one)  # one contact that grew or shrank in place
+            self._set_anchor(cur, cov, one, moving)  # one contact that grew or shrank in place
         else:
             self.frozen = True
             self._last = d2

@@ -2,18 +2,19 @@ r"""The two-contact detector: an increment test on the history, a window GLR bef
 
 One place for the filters and the smoother: the caller feeds the block means it already has
 (the decoupled contact wrench, the encoder displacements, the tensions) while a contact is on,
-and every ``window_s`` the detector tests the window.  Where a single contact was held before
-(an *anchor*), ``P(two)`` comes from the **increment test** (:mod:`.increment`): a new load is
-located as one contact beside the anchor, and its distance from the anchor's location, in
-standard deviations of the sequential fit, decides whether one contact changed in place or a
-second one appeared,
+and every ``window_s`` the detector tests the window.  Where the resultant has changed from a
+single contact held before (an *anchor*), ``P(two)`` comes from the **increment test**
+(:mod:`.increment`): the new load is located as one contact beside the anchor, and its distance
+from the anchor's location, in standard deviations of the sequential fit with the model error's
+allowance, decides whether one contact changed in place or a second one appeared (and the
+two-contact state lasts while the increment does),
 
 .. math::  P(\text{two}) = \frac{1}{1 + \exp(-(d^2 - d^{2*})/2)},
 
-``d^{2*}`` the threshold ``TwoContactOptions.increment_threshold``.  In a contact's first window
-(no anchor yet) it comes from a generalised likelihood-ratio test of the window: the detector
-fits one contact and two contacts to the window's mean (:mod:`.contact_fit`) with the same noise
-and compares them,
+``d^{2*}`` the threshold ``TwoContactOptions.increment_threshold`` (no increment: ``d^2 = 0``,
+one contact).  In a contact's first window (no anchor yet) it comes from a generalised
+likelihood-ratio test of the window: the detector fits one contact and two contacts to the
+window's mean (:mod:`.contact_fit`) with the same noise and compares them,
 
 .. math::  \Lambda = \chi^2_1 - \chi^2_2, \qquad
     P(\text{two}) = \frac{1}{1 + \exp(-(\Lambda - \Lambda^*)/2)},
@@ -67,11 +68,9 @@ class TwoContactOptions:
         Length of the test window [s] (at most ``NoiseModel.model_correlation_s``, so the model
         error is counted once).
     threshold : float
-        ``Lambda*``: the window GLR's statistic at which ``P(two) = 0.5`` (the decision in a
-        contact's first window, before an anchor exists).  Default: the value calibrated for
-        at most 5% false alarms on every single-contact scenario of the physics-twin ensemble
-        with the GLR deciding every window (2 draws per scenario, seed 1; set by ``force_3d``),
-        ``docs/two-contacts.md``.
+        ``Lambda*``: the window GLR's statistic at which ``P(two) = 0.5`` (the decision where
+        the increment test is silent).  Default: calibrated with ``increment_threshold`` on the
+        physics-twin ensemble, with the command and the rates in ``docs/two-contacts.md``.
     increment_threshold : float
         ``d^2*``: the increment test's statistic at which ``P(two) = 0.5`` (:mod:`.increment`).
         Default: calibrated on the physics-twin ensemble with the command and the rates it
@@ -112,7 +111,7 @@ class TwoContactOptions:
 
     window_s: float = 0.5
     threshold: float = 98.9
-    increment_threshold: float = 9.0
+    increment_threshold: float = 3.84
     in_place_d2: float = 3.84
     moment_bias_nmm: float = 0.5
     motion_mm: float = 0.02
@@ -395,14 +394,16 @@ class TwoContactDetector:
         self._two_prev = two.p
         lam = float(one.chi2 - two.chi2)
         inc = self.increment.update(one, m.layout.s_c, self._moving(), z, R, streams, T, C)
-        if inc.state == "no_anchor":
+        if inc.state == "no_anchor":  # a contact's first window: nothing held before it
             source, score = "glr", lam - opt.threshold
         else:
             source, score = "increment", inc.statistic - opt.increment_threshold
         prob = float(1.0 / (1.0 + np.exp(-np.clip(score / 2.0, -700.0, 700.0))))
         # the resultant is measured directly: the window's mean decoupled force and its noise
         cov_one = self._resultant_cov
-        seq = inc.fit
+        # the sequential pair where the increment test holds a second contact (an increment in
+        # place is one contact: the pair there is the window's own two-contact fit)
+        seq = inc.fit if inc.frozen else None
         pair = two if seq is None else seq
         # both contacts individually only where the fit's information pins both locations
         # (the rank test on the fit's whole information, eta included: a location along an
