@@ -154,12 +154,16 @@ def _simulated(scenario_name: str, member, duration: float | None, cache: str | 
     return out
 
 
-def member_rows(scenario_name: str, member, duration: float | None, cache: str | None = None) -> dict:
+def member_rows(
+    scenario_name: str, member, duration: float | None, cache: str | None = None, window_s: float | None = None
+) -> dict:
     """One ensemble member: the per-update statistics and the truth's contact count."""
+    from bayes_proprio.models.multicontact import TwoContactOptions
+
     t0 = time.perf_counter()
     design, samples, tr = _simulated(scenario_name, member, duration, cache)
     side = float(tr.contact_sides[0]) if len(tr.contact_sides) else -1.0
-    out = replay(design, samples, side)
+    out = replay(design, samples, side, None if window_s is None else TwoContactOptions(window_s=window_s))
     out.update(truth_rows(tr, out["t"]), scenario=scenario_name, member=int(member.index))
     out["wall_s"] = time.perf_counter() - t0
     return out
@@ -183,12 +187,18 @@ def _job(args):
 
 
 def simulate_all(
-    scenarios, n: int, seed: int, duration: float | None, workers: int, cache: str | None = None
+    scenarios,
+    n: int,
+    seed: int,
+    duration: float | None,
+    workers: int,
+    cache: str | None = None,
+    window_s: float | None = None,
 ) -> list[dict]:
     from bayes_proprio.twin.ensemble import draw_members
     from bayes_proprio.twin.scenario import load_scenario
 
-    jobs = [(name, m, duration, cache) for name in scenarios for m in draw_members(load_scenario(name), n, seed)]
+    jobs = [(name, m, duration, cache, window_s) for name in scenarios for m in draw_members(load_scenario(name), n, seed)]
     if workers <= 1:
         return [_job(j) for j in jobs]
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -299,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         default=[4.0, 9.0, 16.0, 25.0, 50.0, 100.0],
         help="further increment thresholds d2* at which the test draws' rates are given (an operating curve)",
     )
+    ap.add_argument("--window", type=float, default=None, help="the detector's window [s] (default: its option's)")
     ap.add_argument("--glr-share", type=float, default=0.5, help="share of the false-alarm budget given to the GLR")
     ap.add_argument("--save-rows", default=None, help="write every member's per-row statistics and truth to this .npz")
     ap.add_argument("--cache", default=None, help="directory keeping the simulated members (reruns skip the twin)")
@@ -307,12 +318,14 @@ def main(argv: list[str] | None = None) -> int:
 
     opt = TwoContactOptions()
     t0 = time.perf_counter()
-    cal = simulate_all(a.scenarios, a.draws, a.seed, a.duration, a.workers, a.cache)
+    if a.window is not None:
+        opt = TwoContactOptions(window_s=a.window)
+    cal = simulate_all(a.scenarios, a.draws, a.seed, a.duration, a.workers, a.cache, a.window)
     thr, lam, per = threshold_for(cal, a.alpha, opt.in_place_d2, a.glr_share)
     test = (
         cal
         if a.test_seed is None
-        else simulate_all(a.scenarios, a.draws, a.test_seed, a.duration, a.workers, a.cache)
+        else simulate_all(a.scenarios, a.draws, a.test_seed, a.duration, a.workers, a.cache, a.window)
     )
     if a.save_rows:
         keys = ("t", "statistic", "increment_statistic", "from_increment", "probability", "truth_contact", "truth_n", "truth_two_10g")
@@ -330,6 +343,7 @@ def main(argv: list[str] | None = None) -> int:
         "detector": "increment test (models/increment.py) where an anchor exists, window GLR before",
         "glr_threshold": lam,
         "glr_share": a.glr_share,
+        "window_s": opt.window_s,
         "in_place_d2": opt.in_place_d2,
         "alpha": a.alpha,
         "threshold": thr,

@@ -2,12 +2,12 @@ r"""The two-contact detector: an increment test on the history, a window GLR bef
 
 One place for the filters and the smoother: the caller feeds the block means it already has
 (the decoupled contact wrench, the encoder displacements, the tensions) while a contact is on,
-and every ``window_s`` the detector tests the window.  Where the resultant has changed from a
-single contact held before (an *anchor*), ``P(two)`` comes from the **increment test**
-(:mod:`.increment`): the new load is located as one contact beside the anchor, and its distance
-from the anchor's location, in standard deviations of the sequential fit with the model error's
-allowance, decides whether one contact changed in place or a second one appeared (and the
-two-contact state lasts while the increment does),
+and every ``window_s`` the detector tests the window.  Once a single contact has been held (an
+*anchor*), ``P(two)`` comes from the **increment test** (:mod:`.increment`): a change of the
+resultant is located as one contact beside the anchor, and its distance from the anchor's
+location, in standard deviations of the sequential fit with the model error's allowance,
+decides whether one contact changed in place or a second one appeared (and the two-contact
+state lasts while the change does),
 
 .. math::  P(\text{two}) = \frac{1}{1 + \exp(-(d^2 - d^{2*})/2)},
 
@@ -68,13 +68,16 @@ class TwoContactOptions:
         Length of the test window [s] (at most ``NoiseModel.model_correlation_s``, so the model
         error is counted once).
     threshold : float
-        ``Lambda*``: the window GLR's statistic at which ``P(two) = 0.5`` (the decision where
-        the increment test is silent).  Default: calibrated with ``increment_threshold`` on the
-        physics-twin ensemble, with the command and the rates in ``docs/two-contacts.md``.
+        ``Lambda*``: the window GLR's statistic at which ``P(two) = 0.5`` (the decision in a
+        contact's first window).  Default: the largest first-window statistic of the
+        single-contact scenarios on the physics-twin ensemble's calibration draws (4 per
+        scenario, seed 1; set by ``weight_positions``), with the command and the rates it gives
+        on fresh draws in ``docs/two-contacts.md``.
     increment_threshold : float
         ``d^2*``: the increment test's statistic at which ``P(two) = 0.5`` (:mod:`.increment`).
-        Default: calibrated on the physics-twin ensemble with the command and the rates it
-        gives on fresh draws in ``docs/two-contacts.md``.
+        Default: ``in_place_d2``, the smallest the calibration allows (at most 5% false alarms
+        on every single-contact scenario of the physics-twin ensemble's calibration draws
+        needed no more; ``docs/two-contacts.md``).
     in_place_d2 : float
         ``d^2`` under which an increment is one contact that changed in place: the anchor moves
         to the current window (a fixed 95% point of chi-square with one degree of freedom, not
@@ -83,9 +86,9 @@ class TwoContactOptions:
         Allowance [N*mm] for a constant bias of the decoupled contact moment, which moves the
         anchor's fitted location by ``bias / |F|`` and cancels in the increment
         (:mod:`.increment`).  Default: the size of that error on the physics twin's calibration
-        draws (a 10-20 g load at a hold is placed 2.5-5 mm off by the single-contact fit,
-        ``|F| Delta s`` 0.5 N*mm; docs/two-contacts.md); the estimator's own ``NoiseModel``
-        allows 0.06 N*mm (``model_offset_rel`` times the offsets and tensions).
+        draws (a 10-20 g load at a hold is placed 3-5 mm off by the single-contact fit,
+        ``|F| Delta s`` ~0.5 N*mm; ``docs/two-contacts.md``); the estimator's own ``NoiseModel``
+        allows 0.06 N*mm for it (``model_offset_rel`` times the offsets and tensions).
     motion_mm : float
         Spread [mm] of every cable's displacement over the window (the largest minus the
         smallest of its four quarter-means) that marks the robot as moving: an actuator moved
@@ -110,7 +113,7 @@ class TwoContactOptions:
     """
 
     window_s: float = 0.5
-    threshold: float = 98.9
+    threshold: float = 32.0
     increment_threshold: float = 3.84
     in_place_d2: float = 3.84
     moment_bias_nmm: float = 0.5
