@@ -25,8 +25,8 @@ inputs: ``multi_detect`` the fraction of rows with two true contacts of at least
 ``P(two) > 0.5``, ``multi_false_alarm`` the fraction of rows with one true contact acting where
 it is (``--no-two-contact-detector`` leaves it out).  Otherwise, and for Algorithm 1 and the
 smoother, they are the ``nis-mismatch`` flag's (rows with two or more true contacts flagged;
-rows with at most one), the smoother having none.  ``multi_source`` (top level) names which.  The last line is JSON keyed by scenario, then
-estimator, with ``"physics": "exact"``.
+rows with at most one), the smoother having none.  ``multi_source`` (top level) names which.
+The last line is JSON keyed by scenario, then estimator, with ``"physics": "exact"``.
 """
 
 from __future__ import annotations

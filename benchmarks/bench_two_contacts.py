@@ -198,7 +198,9 @@ def simulate_all(
     from bayes_proprio.twin.ensemble import draw_members
     from bayes_proprio.twin.scenario import load_scenario
 
-    jobs = [(name, m, duration, cache, window_s) for name in scenarios for m in draw_members(load_scenario(name), n, seed)]
+    jobs = [
+        (name, m, duration, cache, window_s) for name in scenarios for m in draw_members(load_scenario(name), n, seed)
+    ]
     if workers <= 1:
         return [_job(j) for j in jobs]
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -249,7 +251,9 @@ def rates(runs: list[dict], threshold: float, glr_threshold: float) -> dict:
     out: dict[str, dict] = {}
     for name in sorted({r["scenario"] for r in runs}):
         rs = [r for r in runs if r["scenario"] == name]
-        fa_rows = np.concatenate([flagged(r, threshold, glr_threshold)[r["truth_contact"] & (r["truth_n"] <= 1)] for r in rs])
+        fa_rows = np.concatenate(
+            [flagged(r, threshold, glr_threshold)[r["truth_contact"] & (r["truth_n"] <= 1)] for r in rs]
+        )
         d = {
             "draws": len(rs),
             "false_alarm": float(fa_rows.mean()) if fa_rows.size else float("nan"),
@@ -328,7 +332,16 @@ def main(argv: list[str] | None = None) -> int:
         else simulate_all(a.scenarios, a.draws, a.test_seed, a.duration, a.workers, a.cache, a.window)
     )
     if a.save_rows:
-        keys = ("t", "statistic", "increment_statistic", "from_increment", "probability", "truth_contact", "truth_n", "truth_two_10g")
+        keys = (
+            "t",
+            "statistic",
+            "increment_statistic",
+            "from_increment",
+            "probability",
+            "truth_contact",
+            "truth_n",
+            "truth_two_10g",
+        )
         np.savez_compressed(
             a.save_rows,
             **{
@@ -355,7 +368,9 @@ def main(argv: list[str] | None = None) -> int:
         "calibration": rates(cal, thr, lam),
         "test": rates(test, thr, lam),
         "curve": {
-            f"{c:g}": {k: {q: v[q] for q in ("false_alarm", "detect") if q in v} for k, v in rates(test, c, lam).items()}
+            f"{c:g}": {
+                k: {q: v[q] for q in ("false_alarm", "detect") if q in v} for k, v in rates(test, c, lam).items()
+            }
             for c in a.curve
         },
         "wall_s": time.perf_counter() - t0,

@@ -143,6 +143,11 @@ def test_bad_input_is_refused(model):
             IncrementTest(tm, args["change_n"], args["in_place_d2"], 0.5, 12)
     with pytest.raises(InputError, match="moment_bias_nmm"):
         IncrementTest(tm, 0.03, 3.84, -0.1, 12)
-    for bad in ({"increment_threshold": np.nan}, {"in_place_d2": 0.0}, {"motion_mm": -0.1}, {"moment_bias_nmm": np.inf}):
+    for bad in (
+        {"increment_threshold": np.nan},
+        {"in_place_d2": 0.0},
+        {"motion_mm": -0.1},
+        {"moment_bias_nmm": np.inf},
+    ):
         with pytest.raises(InputError, match=next(iter(bad))):
             TwoContactOptions(**bad)

@@ -33,13 +33,14 @@ The anchor's life (the history the test rests on):
   left) or the contact ends (:meth:`IncrementTest.reset`);
 * the robot moving (the caller's motion test: every cable's displacement moved by more than
   ``motion_mm`` within the window, :meth:`~.multicontact.TwoContactDetector.add`; an actuator
-  moved, which moves every cable, while a load at a hold moves only the force-controlled
-  ones, and a window that is steady after a load step is tested at once): no test, since the model error of a changing shape is not the one the anchor was
-  fitted with; an unfrozen anchor follows the window (a contact that slides along an obstacle,
-  ``active_contact``, or a band stretched by the bending, ``force_3d``), a frozen one stays and
-  the last statistic is carried.  An anchor taken while the robot moved is replaced, untested,
-  by the first still window (a moving window's mean mixes shapes and loads);  A second contact that appears during motion is therefore not
-  seen until the robot holds still with the anchor unfrozen, and then never (stated in
+  moved, which moves every cable, while a load at a hold moves only the force-controlled ones,
+  and a window that is steady after a load step is tested at once): no test, since the model
+  error of a changing shape is not the one the anchor was fitted with.  An unfrozen anchor
+  follows the window (a contact that slides along an obstacle, ``active_contact``, or a band
+  stretched by the bending, ``force_3d``), a frozen one stays and the last statistic is
+  carried; an anchor taken while the robot moved is replaced, untested, by the first still
+  window (a moving window's mean mixes shapes and loads).  A second contact that appears
+  during motion is therefore absorbed into the anchor and never seen (stated in
   ``docs/two-contacts.md``).
 
 A weight moved to a new place goes through contact-off (the estimator's contact test resets
@@ -210,7 +211,14 @@ class IncrementTest:
         return out
 
     def _sequential_fit(
-        self, cur: np.ndarray, eta: np.ndarray, z, R, streams, tensions, rows_map
+        self,
+        cur: np.ndarray,
+        eta: np.ndarray,
+        z: np.ndarray,
+        R: np.ndarray,
+        streams: tuple[str, ...],
+        tensions: np.ndarray,
+        rows_map: np.ndarray,
     ) -> tuple[FitResult, int] | None:
         """The two-contact fit with the anchor as a known contact (its fit's covariance as the
         prior), the new contact started where the added moment puts it."""
