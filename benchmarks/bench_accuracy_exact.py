@@ -18,12 +18,14 @@ largest error, coverage farthest from 0.95): ``force_err_g``, ``s_c_err_mm``, ``
 ``coverage95_force``, ``coverage95_s_c``, ``nees`` with its chi-square 95% band for the pooled
 count (``nees_band_lo``, ``nees_band_hi``, treating samples as independent), ``mismatch_frac``,
 and the multi-contact rates: ``multi_detect`` and ``multi_false_alarm``.  For the online filters
-(``ukf``, ``ekf``, ``*_notorque``) on the scenarios of ``benchmarks/bench_two_contacts.py``
-they come from the two-contact detector (``FilterOptions.two_contact``; its increment test and
-window GLR, :mod:`bayes_proprio.models.multicontact`), replayed once per member on the filter's
-inputs: ``multi_detect`` the fraction of rows with two true contacts of at least 10 g each where
+(``ukf``, ``ekf``, ``*_notorque``) on the scenarios ``--two-contact-detector`` names
+(``two_contacts``, the default; ``all``: the eight of ``benchmarks/bench_two_contacts.py``, about
+6 s more per member; ``off``) they come from the two-contact detector
+(``FilterOptions.two_contact``; its increment test and window GLR,
+:mod:`bayes_proprio.models.multicontact`), replayed once per member on the filter's inputs:
+``multi_detect`` the fraction of rows with two true contacts of at least 10 g each where
 ``P(two) > 0.5``, ``multi_false_alarm`` the fraction of rows with one true contact acting where
-it is (``--no-two-contact-detector`` leaves it out).  Otherwise, and for Algorithm 1 and the
+it is.  Otherwise, and for Algorithm 1 and the
 smoother, they are the ``nis-mismatch`` flag's (rows with two or more true contacts flagged;
 rows with at most one), the smoother having none.  ``multi_source`` (top level) names which.
 The last line is JSON keyed by scenario, then estimator, with ``"physics": "exact"``.
@@ -90,12 +92,17 @@ def _multi(series, res) -> dict[str, float]:
 DETECTOR_ESTIMATORS = ("ukf", "ekf", "ukf_notorque", "ekf_notorque")
 
 
+def detector_scenarios(which: str) -> tuple[str, ...]:
+    """The scenarios ``--two-contact-detector`` names: ``off``, ``two_contacts`` or ``all``."""
+    from .bench_two_contacts import SINGLE, TWO
+
+    return {"off": (), "two_contacts": (TWO,), "all": (*SINGLE, TWO)}[which]
+
+
 def _detector_rates(res, samples, side: float) -> dict[str, float]:
     """The two-contact detector replayed on the filter's inputs, its rates against the truth."""
-    from .bench_two_contacts import SINGLE, TWO, replay, truth_rows
+    from .bench_two_contacts import replay, truth_rows
 
-    if res.scenario.name not in (*SINGLE, TWO):
-        return {}
     rows = replay(res.design, samples, side)
     tr = truth_rows(res.truth, rows["t"])
     flag = rows["probability"] > 0.5
@@ -107,9 +114,9 @@ def _detector_rates(res, samples, side: float) -> dict[str, float]:
     }
 
 
-def evaluate(res, estimators, side: float | None = None, detector: bool = False) -> dict:
-    """Every estimator on one simulated run (exact or BCM), scored against its truth; with
-    ``detector`` the filters' multi-contact rates from the two-contact detector."""
+def evaluate(res, estimators, side: float | None = None, detector: tuple[str, ...] = ()) -> dict:
+    """Every estimator on one simulated run (exact or BCM), scored against its truth; on the
+    scenarios ``detector`` names the filters' multi-contact rates from the two-contact detector."""
     samples = samples_of(res)
     if res.metadata().get("physics") == "exact":
         samples = rig_corrected(res, samples)
@@ -117,7 +124,8 @@ def evaluate(res, estimators, side: float | None = None, detector: bool = False)
     sides = res.truth.contact_sides
     side = side if side is not None else (float(sides[0]) if len(sides) else -1.0)
     out = {}
-    det = _detector_rates(res, samples, side) if detector and any(e in DETECTOR_ESTIMATORS for e in estimators) else {}
+    run_det = res.scenario.name in detector and any(e in DETECTOR_ESTIMATORS for e in estimators)
+    det = _detector_rates(res, samples, side) if run_det else {}
     for est in estimators:
         t0 = time.perf_counter()
         ser = estimator_series(est, res.design, samples, side)
@@ -132,7 +140,7 @@ def evaluate(res, estimators, side: float | None = None, detector: bool = False)
     return out
 
 
-def member_job(member, scenario_name: str, duration: float | None, estimators, detector: bool = True) -> dict:
+def member_job(member, scenario_name: str, duration: float | None, estimators, detector: tuple[str, ...] = ()) -> dict:
     """One ensemble member: simulate it on the exact twin and score every estimator (picklable).
 
     A member whose exact chain cannot be solved (its reference state, or fewer than two states)
@@ -155,7 +163,7 @@ def member_job(member, scenario_name: str, duration: float | None, estimators, d
     return out
 
 
-def bcm_job(scenario_name: str, duration: float | None, estimators, detector: bool = True) -> dict:
+def bcm_job(scenario_name: str, duration: float | None, estimators, detector: tuple[str, ...] = ()) -> dict:
     from bayes_proprio.twin import load_scenario, simulate
 
     res = simulate(load_scenario(scenario_name), duration_s=duration)
@@ -196,7 +204,7 @@ def run(
     estimators,
     workers: int,
     with_bcm: bool = True,
-    detector: bool = True,
+    detector: tuple[str, ...] = ("two_contacts",),
 ) -> dict:
     from concurrent.futures import ProcessPoolExecutor
 
@@ -241,13 +249,13 @@ def run(
     return res
 
 
-def _multi_source(estimators, detector: bool) -> dict[str, str]:
+def _multi_source(estimators, detector: tuple[str, ...]) -> dict[str, str]:
     """Which signal gives every estimator's ``multi_detect`` / ``multi_false_alarm``."""
-    on = "two-contact detector (increment test + window GLR, models/multicontact.py; bench_two_contacts scenarios)"
-    return {
-        e: on if detector and e in DETECTOR_ESTIMATORS else ("none" if e.startswith("smoother") else "nis-mismatch")
-        for e in estimators
-    }
+    own = {e: "none" if e.startswith("smoother") else "nis-mismatch" for e in estimators}
+    if not detector:
+        return own
+    on = f"two-contact detector (increment test + window GLR, models/multicontact.py) on {', '.join(detector)}"
+    return {e: f"{on}; elsewhere {own[e]}" if e in DETECTOR_ESTIMATORS else own[e] for e in estimators}
 
 
 def print_table(res: dict) -> None:
@@ -282,9 +290,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     p.add_argument("--no-bcm", action="store_true", help="leave out the BCM twin's rows")
     p.add_argument(
-        "--no-two-contact-detector",
-        action="store_true",
-        help="the filters' multi-contact rates from their nis-mismatch flag, not the two-contact detector",
+        "--two-contact-detector",
+        choices=("off", "two_contacts", "all"),
+        default="two_contacts",
+        help="scenarios where the filters' multi-contact rates come from the two-contact detector "
+        "(default two_contacts; all: every scenario of bench_two_contacts, ~6 s more per member)",
     )
     p.add_argument("--out", default=None, help="folder for the JSON figures (default: out/bench)")
     a = p.parse_args(argv)
@@ -292,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     n = a.ensemble or (2 if a.quick else 8)
     duration = a.duration or (QUICK_DURATION_S if a.quick else None)
     est = tuple(a.estimator) if a.estimator else (QUICK_ESTIMATORS if a.quick else ESTIMATORS)
-    res = run(names, n, a.seed, duration, est, a.workers, with_bcm=not a.no_bcm, detector=not a.no_two_contact_detector)
+    det = detector_scenarios(a.two_contact_detector)
+    res = run(names, n, a.seed, duration, est, a.workers, with_bcm=not a.no_bcm, detector=det)
     print_table(res)
     print(emit("accuracy_exact", res, a.out))
     return 0
