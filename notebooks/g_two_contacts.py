@@ -50,6 +50,7 @@ from bayes_proprio.design import load_preset
 from bayes_proprio.mechanics.chain import ChainModel
 from bayes_proprio.models.contact_fit import fit_one_contact
 from bayes_proprio.models.measurement import MeasurementModel, NoiseModel
+from bayes_proprio.models.multicontact import TwoContactDetector, TwoContactOptions
 from bayes_proprio.models.two_contact import CRLB, TwoContactModel, crlb, segment_information, theta_information
 
 T_START = time.perf_counter()
@@ -276,6 +277,67 @@ for s1, s2, ratio in [(16.0, 8.0, 0.5), (21.9, 8.0, 1.0), (20.0, 4.0, 1.0), (16.
             )
 
 # %% [markdown]
+# ## The detector on the history
+#
+# What the analysis leaves to a detector is the history: a contact that appears while another is
+# held.  `TwoContactDetector` (`bayes_proprio.models.multicontact`, its increment test in
+# `bayes_proprio.models.increment`) locates a change of the resultant as one contact beside the
+# held one (the *anchor*) and tests its distance from the anchor's location,
+# ``d2 = (s_new - s_anchor)^2 / (e^T P e + (sigma_M / |F_anchor|)^2)``, with the moment-bias
+# allowance ``sigma_M`` (the anchor's location carries a constant moment bias, the increment
+# cancels it).  Here on the estimator's own model (windows of the model's prediction plus the
+# sensors' noise, 200 updates/s): the `two_contacts` loads (20 g held at 16 mm, 10 g more at
+# 8 mm), a second 20 g at 8 mm, and one contact growing in place (10 g steps at 11 mm).  The
+# rates on the physics twin are `benchmarks/bench_two_contacts.py`'s (docs/two-contacts.md).
+
+# %%
+det_model = MeasurementModel(ChainModel(design, tol=1e-9, max_contacts=2), side=-1.0)
+rng = np.random.default_rng(11)
+
+
+def windows(det, zs, rate=200.0, n_ft=35):
+    """Feed one window per prediction in ``zs``; return every window's (source, state, d2, P)."""
+    nc = det.n_cables
+    sd_ft = np.asarray(det_model.noise_model.ft_std) / np.sqrt(n_ft)
+    t, out = 0.0, []
+    for z in zs:
+        while True:
+            t += 1.0 / rate
+            w = z[nc:] + rng.normal(0.0, sd_ft)
+            d = z[:nc] + rng.normal(0.0, det_model.noise_model.encoder_std, nc)
+            r = det.add(t, w, n_ft, d, 1, T_HOLD)
+            if r is not None:
+                out.append(
+                    (r.source, r.increment.state, round(float(r.increment.statistic), 2), round(r.probability, 3))
+                )
+                break
+    return out
+
+
+def one_z(g, s):
+    x = det_model.layout.pack(np.array([GRAVITY_X * g * GRAM_FORCE_N, 0.0, 0.0]), s, ETA_HOLD)
+    return det_model.predict(x[None], T_HOLD)[0][0]
+
+
+def two_z(g1, s1, g2, s2):
+    p = np.concatenate([[g1 * GRAVITY_X * GRAM_FORCE_N, 0.0, s1, g2 * GRAVITY_X * GRAM_FORCE_N, 0.0, s2], ETA_HOLD])
+    return TwoContactModel(det_model).predict(p[None], T_HOLD)[0][0]
+
+
+detector_runs = {
+    "20g@16 then +10g@8 (two_contacts)": windows(
+        TwoContactDetector(det_model), [one_z(20, 16)] * 2 + [two_z(20, 16, 10, 8)] * 2 + [one_z(20, 16)]
+    ),
+    "20g@16 then +20g@8": windows(TwoContactDetector(det_model), [one_z(20, 16)] * 2 + [two_z(20, 16, 20, 8)] * 2),
+    "10g steps at 11 mm": windows(TwoContactDetector(det_model), [one_z(g, 11) for g in (10, 10, 20, 30, 40)]),
+}
+print(f"thresholds: d2* = {TwoContactOptions().increment_threshold}, Lambda* = {TwoContactOptions().threshold}")
+for name, ws in detector_runs.items():
+    print(name)
+    for src, state, d2, prob in ws:
+        print(f"   source {src:9s} state {state:9s} d2 {d2:6.2f}  P(two) {prob:.3f}")
+
+# %% [markdown]
 # ## What we find
 #
 # * **One static hold never identifies two contacts.**  The six in-plane parameters get at most
@@ -302,6 +364,10 @@ for s1, s2, ratio in [(16.0, 8.0, 0.5), (21.9, 8.0, 1.0), (20.0, 4.0, 1.0), (16.
 #   20 g + 20 g spread over 14-16 mm (detectable), and ~0 for contacts 4 mm apart.  With the
 #   sensors' noise alone ``lambda`` is 60 to 4e5 (the fit stops on ``eta``'s bound, so these are
 #   upper bounds of the minimum): the sensors see the difference, the model's error hides it.
+# * **The detector on the history** (on the model): the `two_contacts` loads' second contact
+#   gives ``d2`` ~6 (``P(two)`` 0.75 at ``d2* = 3.84``), 20 g more at 8 mm ~8, the in-place
+#   steps 0.01-0.05; it is released when the second contact leaves.  The scale is set by the
+#   moment-bias allowance (2.5 mm sd on a 20 g anchor), not by the sensors.
 
 # %% [markdown]
 # ## Key numbers
@@ -327,6 +393,7 @@ RESULTS = {
     "grid_summary": summary,
     "grid": rows,
     "detectability": tests,
+    "detector_on_the_model": detector_runs,
     "wall_s": time.perf_counter() - T_START,
 }
 print(json.dumps(RESULTS, indent=1, sort_keys=True))

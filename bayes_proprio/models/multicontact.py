@@ -86,9 +86,10 @@ class TwoContactOptions:
         Allowance [N*mm] for a constant bias of the decoupled contact moment, which moves the
         anchor's fitted location by ``bias / |F|`` and cancels in the increment
         (:mod:`.increment`).  Default: the size of that error on the physics twin's calibration
-        draws (a 10-20 g load at a hold is placed 3-5 mm off by the single-contact fit,
-        ``|F| Delta s`` ~0.5 N*mm; ``docs/two-contacts.md``); the estimator's own ``NoiseModel``
-        allows 0.06 N*mm for it (``model_offset_rel`` times the offsets and tensions).
+        draws (on one draw each of ``weight_steps`` and ``two_contacts`` a 10-20 g load at a
+        hold is placed 3-5 mm off by the single-contact fit, ``|F| Delta s`` ~0.5 N*mm;
+        ``docs/two-contacts.md``); the estimator's own ``NoiseModel`` allows 0.06 N*mm for it
+        (``model_offset_rel`` times the offsets and tensions).
     motion_mm : float
         Spread [mm] of every cable's displacement over the window (the largest minus the
         smallest of its four quarter-means) that marks the robot as moving: an actuator moved
