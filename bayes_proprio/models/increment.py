@@ -143,7 +143,7 @@ class IncrementTest:
         self._last = 0.0
         self._anchor_moving = False  # the anchor comes from a window in motion
 
-    def _set_anchor(self, cur: np.ndarray, cov: np.ndarray, one: FitResult, moving: bool) -> None:
+    def _set_anchor(self, cur: np.ndarray, cov: np.ndarray, moving: bool) -> None:
         # a fit stopped by its iteration limit still gives the anchor: its parameters and their
         # covariance are what the next window's prior needs (its chi2 is not used)
         if np.all(np.diag(cov) > 0) and np.isfinite(cov).all() and np.isfinite(cur).all():
@@ -170,16 +170,16 @@ class IncrementTest:
         cur = one.p[idx]
         cov = one.cov[np.ix_(idx, idx)]
         if self.anchor is None:
-            self._set_anchor(cur, cov, one, moving)
+            self._set_anchor(cur, cov, moving)
             return IncrementOutcome("no_anchor", float("nan"), False)
         am, ac = self.anchor
         dF = cur[:2] - am[:2]
         if np.linalg.norm(dF) < self.change_n or (self._anchor_moving and not moving and not self.frozen):
-            self._set_anchor(cur, cov, one, moving)  # nothing changed, the second contact left, or the robot stopped
+            self._set_anchor(cur, cov, moving)  # nothing changed, the second contact left, or the robot stopped
             return IncrementOutcome("anchor", 0.0, False)
         if moving:
             if not self.frozen:
-                self._set_anchor(cur, cov, one, moving)
+                self._set_anchor(cur, cov, moving)
             return IncrementOutcome("motion", self._last, self.frozen)
         seq = self._sequential_fit(cur, one.p[s_index + 1 :], z, R, streams, tensions, rows_map)
         if seq is None:
@@ -204,7 +204,7 @@ class IncrementTest:
             float(np.sqrt(var)),
         )
         if d2 < self.in_place_d2:
-            self._set_anchor(cur, cov, one, moving)  # one contact that grew or shrank in place
+            self._set_anchor(cur, cov, moving)  # one contact that grew or shrank in place
         else:
             self.frozen = True
             self._last = d2
