@@ -6,16 +6,20 @@ For every scenario, ``--draws N`` members of its ``[exact.ensemble]`` are drawn 
 and the two-contact detector (:mod:`bayes_proprio.models.multicontact`) is run on the online
 filter's inputs (:func:`replay`: the filter's block means, decoupling, slack rule and contact
 test, without the filter itself, which costs ~5x the detector on these 1.6 kHz streams).  Every
-update (a row of the filter's estimates) carries the statistic ``Lambda`` of the last window.
+update (a row of the filter's estimates) carries the last window's statistics: the increment
+test's ``d^2`` (:mod:`bayes_proprio.models.increment`) where it decided (an anchor existed), the
+window GLR's ``Lambda`` where it did (a contact's first window).
 
-The threshold ``Lambda*`` for a false-alarm rate ``alpha`` (``--alpha``, default 0.05) is the
-smallest value at which *every* single-contact scenario flags at most ``alpha`` of its rows in
-contact (true contact acting), pooled over its draws: the largest of the per-scenario
-``1 - alpha`` quantiles.  It is set on the draws of ``--seed`` and, with ``--test-seed``,
-applied to fresh draws of that seed, where the rates are measured; without it the rates are
-in-sample.
+The increment threshold ``d^2*`` for a false-alarm rate ``alpha`` (``--alpha``, default 0.05) is
+the smallest value (and at least the detector's ``in_place_d2``) at which *every* single-contact
+scenario flags at most ``alpha`` of its rows in contact (true contact acting), pooled over its
+draws, the GLR's rows counted at the GLR's own threshold (``TwoContactOptions.threshold``).  It
+is set on the draws of ``--seed`` and, with ``--test-seed``, applied to fresh draws of that seed,
+where the rates are measured; without it the rates are in-sample.
 
-``--curve`` gives the test draws' rates at further thresholds (an operating curve).
+``--curve`` gives the test draws' rates at further increment thresholds (an operating curve).
+``--cache DIR`` keeps the simulated members (samples and truth), so that a rerun replays the
+detector without the twin.
 
 Figures: per scenario ``false_alarm`` (rows with at most one true contact, flagged), and for
 ``two_contacts`` also ``detect`` (rows where two true contacts of at least 10 g each act,
@@ -24,7 +28,7 @@ window identified the pair (``pair_identifiable_frac``), its location errors
 (``pair_s_err_mm``, distal then proximal), the share within 1 mm and the 95% intervals'
 coverage.  The last line is JSON.
 
-    PYTHONPATH=$PWD .venv/bin/python -m benchmarks.bench_two_contacts --draws 2 --seed 1 --test-seed 2
+    PYTHONPATH=$PWD .venv/bin/python -m benchmarks.bench_two_contacts --draws 4 --seed 1 --test-seed 2
 """
 
 from __future__ import annotations
@@ -80,7 +84,7 @@ def replay(design, samples, side: float, options=None) -> dict:
     wrench, disp = BlockMean(6), BlockMean(design.n_cables)
     info: dict[int, np.ndarray] = {}
     tension = None
-    t_out, lam, on, pair_s, pair_int, ident = [], [], [], [], [], []
+    t_out, lam, inc, src, prob, on, pair_s, pair_int, ident = [], [], [], [], [], [], [], [], []
     for smp in samples:
         if smp.stream is Stream.WRENCH:
             if tension is not None:
@@ -103,6 +107,9 @@ def replay(design, samples, side: float, options=None) -> dict:
                 last = det.last
                 have = last is not None and contact.in_contact
                 lam.append(last.statistic if have else np.nan)
+                inc.append(last.increment.statistic if have and last.increment is not None else np.nan)
+                src.append(last.source == "increment" if have else False)
+                prob.append(last.probability if have else 0.0)
                 on.append(contact.in_contact)
                 ident.append(bool(have and last.identifiable))
                 pair_s.append(last.s if have else np.full(2, np.nan))
@@ -111,6 +118,9 @@ def replay(design, samples, side: float, options=None) -> dict:
     return {
         "t": np.asarray(t_out),
         "statistic": np.asarray(lam, float),
+        "increment_statistic": np.asarray(inc, float),
+        "from_increment": np.asarray(src, bool),
+        "probability": np.asarray(prob, float),
         "in_contact_est": np.asarray(on, bool),
         "failed_windows": det.failed_windows,
         "identifiable": np.asarray(ident, bool),
@@ -119,85 +129,144 @@ def replay(design, samples, side: float, options=None) -> dict:
     }
 
 
-def member_rows(scenario_name: str, member, duration: float | None) -> dict:
-    """One ensemble member: the per-update statistic and the truth's contact count."""
+def _simulated(scenario_name: str, member, duration: float | None, cache: str | None):
+    """The member's design, rig-corrected samples and truth (from ``cache`` where stored there)."""
+    import pickle
+    from pathlib import Path
+
     from bayes_proprio.montecarlo import samples_of
     from bayes_proprio.twin.exact import simulate_exact
     from bayes_proprio.twin.scenario import load_scenario
 
-    t0 = time.perf_counter()
+    path = None
+    if cache is not None:
+        path = Path(cache) / f"{scenario_name}-n{member.noise_seed}-e{member.index}-d{duration}.pkl"
+        if path.exists():
+            with path.open("rb") as f:
+                return pickle.load(f)
     sc = load_scenario(scenario_name)
     res = simulate_exact(sc, duration_s=duration, seed=member.noise_seed, draws=member.draws)
-    samples = rig_corrected(res, samples_of(res))
-    tr = res.truth
-    side = float(tr.contact_sides[0]) if len(tr.contact_sides) else -1.0
-    out = replay(res.design, samples, side)
-    i = np.clip(np.searchsorted(tr.t, out["t"], side="right") - 1, 0, len(tr.t) - 1)
-    mag = np.linalg.norm(tr.contact_forces[i], axis=2)  # (n, K) [N]
-    out.update(
-        scenario=scenario_name,
-        member=int(member.index),
-        truth_contact=np.asarray(tr.in_contact[i], bool),
-        truth_n=np.asarray(tr.n_contacts[i], int),
-        truth_two_10g=(mag >= MIN_EACH_N).sum(axis=1) >= 2,
-        # the acting contacts' locations, distal first (NaN where fewer act)
-        truth_s=-np.sort(-np.where(mag > 0, tr.contact_s_c[i], -np.inf), axis=1)[:, :2],
-        wall_s=time.perf_counter() - t0,
-    )
+    out = (res.design, rig_corrected(res, samples_of(res)), res.truth)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("wb") as f:
+            pickle.dump(out, f)
     return out
+
+
+def member_rows(
+    scenario_name: str, member, duration: float | None, cache: str | None = None, window_s: float | None = None
+) -> dict:
+    """One ensemble member: the per-update statistics and the truth's contact count."""
+    from bayes_proprio.models.multicontact import TwoContactOptions
+
+    t0 = time.perf_counter()
+    design, samples, tr = _simulated(scenario_name, member, duration, cache)
+    side = float(tr.contact_sides[0]) if len(tr.contact_sides) else -1.0
+    out = replay(design, samples, side, None if window_s is None else TwoContactOptions(window_s=window_s))
+    out.update(truth_rows(tr, out["t"]), scenario=scenario_name, member=int(member.index))
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def truth_rows(tr, t: np.ndarray) -> dict:
+    """The truth at the replay's rows ``t``: a contact acts, how many, two of at least 10 g each,
+    and the acting contacts' locations (distal first, NaN where fewer act)."""
+    i = np.clip(np.searchsorted(tr.t, t, side="right") - 1, 0, len(tr.t) - 1)
+    mag = np.linalg.norm(tr.contact_forces[i], axis=2)  # (n, K) [N]
+    return {
+        "truth_contact": np.asarray(tr.in_contact[i], bool),
+        "truth_n": np.asarray(tr.n_contacts[i], int),
+        "truth_two_10g": (mag >= MIN_EACH_N).sum(axis=1) >= 2,
+        "truth_s": -np.sort(-np.where(mag > 0, tr.contact_s_c[i], -np.inf), axis=1)[:, :2],
+    }
 
 
 def _job(args):
     return member_rows(*args)
 
 
-def simulate_all(scenarios, n: int, seed: int, duration: float | None, workers: int) -> list[dict]:
+def simulate_all(
+    scenarios,
+    n: int,
+    seed: int,
+    duration: float | None,
+    workers: int,
+    cache: str | None = None,
+    window_s: float | None = None,
+) -> list[dict]:
     from bayes_proprio.twin.ensemble import draw_members
     from bayes_proprio.twin.scenario import load_scenario
 
-    jobs = [(name, m, duration) for name in scenarios for m in draw_members(load_scenario(name), n, seed)]
+    jobs = [
+        (name, m, duration, cache, window_s) for name in scenarios for m in draw_members(load_scenario(name), n, seed)
+    ]
     if workers <= 1:
         return [_job(j) for j in jobs]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         return list(pool.map(_job, jobs))
 
 
-def flagged(rows: dict, threshold: float) -> np.ndarray:
-    s = rows["statistic"]
-    return np.where(np.isfinite(s), s, -np.inf) > threshold
+def flagged(rows: dict, threshold: float, glr_threshold: float) -> np.ndarray:
+    """Rows where the detector says two: the increment test's ``d^2`` above ``threshold`` where
+    it decided, the window GLR's ``Lambda`` above ``glr_threshold`` where that did."""
+    inc = np.where(np.isfinite(rows["increment_statistic"]), rows["increment_statistic"], -np.inf)
+    lam = np.where(np.isfinite(rows["statistic"]), rows["statistic"], -np.inf)
+    return np.where(rows["from_increment"], inc > threshold, lam > glr_threshold)
 
 
-def threshold_for(runs: list[dict], alpha: float) -> tuple[float, dict]:
-    """The smallest ``Lambda*`` with at most ``alpha`` false alarms on every single-contact scenario."""
-    per = {}
-    for name in {r["scenario"] for r in runs if r["scenario"] in SINGLE}:
-        s = np.concatenate(
-            [
-                np.where(np.isfinite(r["statistic"]), r["statistic"], -np.inf)[r["truth_contact"]]
-                for r in runs
-                if r["scenario"] == name
-            ]
-        )
-        per[name] = float(np.quantile(s, 1.0 - alpha)) if s.size else -np.inf
-    return max(per.values()), per
+def _largest_allowed(vals: np.ndarray, allowed: int) -> float:
+    """The smallest threshold that leaves at most ``allowed`` of ``vals`` strictly above it."""
+    vals = np.sort(vals[np.isfinite(vals)])[::-1]
+    if allowed < 0:
+        return float("inf")
+    return float(vals[allowed]) if allowed < vals.size else float("-inf")
 
 
-def rates(runs: list[dict], threshold: float) -> dict:
+def threshold_for(runs: list[dict], alpha: float, floor: float, glr_share: float) -> tuple[float, float, dict]:
+    """``(d2*, Lambda*)`` for at most ``alpha`` false alarms on every single-contact scenario
+    (rows in contact, pooled over the draws): the GLR's rows get ``glr_share`` of the budget
+    (``Lambda*`` the smallest that keeps them there on every scenario, at least 0), the
+    increment test's rows the rest (``d2*`` the smallest, at least ``floor``).  Per scenario the
+    values each allows (inf: the budget is exceeded whatever the threshold)."""
+    per: dict[str, dict] = {}
+    names = sorted({r["scenario"] for r in runs if r["scenario"] in SINGLE})
+    for name in names:
+        rs = [r for r in runs if r["scenario"] == name]
+        n = int(sum(r["truth_contact"].sum() for r in rs))
+        glr = np.concatenate([r["statistic"][r["truth_contact"] & ~r["from_increment"]] for r in rs])
+        per[name] = {"rows": n, "glr": _largest_allowed(glr, int(np.floor(glr_share * alpha * n)))}
+    lam = max(0.0, *(p["glr"] for p in per.values()))
+    for name in names:
+        rs = [r for r in runs if r["scenario"] == name]
+        n = per[name]["rows"]
+        used = int(sum((flagged(r, np.inf, lam) & r["truth_contact"]).sum() for r in rs))
+        inc = np.concatenate([r["increment_statistic"][r["truth_contact"] & r["from_increment"]] for r in rs])
+        per[name]["increment"] = _largest_allowed(inc, int(np.floor(alpha * n)) - used)
+    d2 = max(floor, *(p["increment"] for p in per.values()))
+    return d2, lam, per
+
+
+def rates(runs: list[dict], threshold: float, glr_threshold: float) -> dict:
     out: dict[str, dict] = {}
     for name in sorted({r["scenario"] for r in runs}):
         rs = [r for r in runs if r["scenario"] == name]
-        fa_rows = np.concatenate([flagged(r, threshold)[r["truth_contact"] & (r["truth_n"] <= 1)] for r in rs])
+        fa_rows = np.concatenate(
+            [flagged(r, threshold, glr_threshold)[r["truth_contact"] & (r["truth_n"] <= 1)] for r in rs]
+        )
         d = {
             "draws": len(rs),
             "false_alarm": float(fa_rows.mean()) if fa_rows.size else float("nan"),
             "false_alarm_rows": int(fa_rows.size),
         }
-        two = np.concatenate([flagged(r, threshold)[r["truth_two_10g"]] for r in rs])
+        two = np.concatenate([flagged(r, threshold, glr_threshold)[r["truth_two_10g"]] for r in rs])
         if two.size:
             d["detect"] = float(two.mean())
             d["detect_rows"] = int(two.size)
             stat = np.concatenate([r["statistic"][r["truth_two_10g"]] for r in rs])
-            d["statistic_median_two"] = float(np.nanmedian(stat))
+            d["statistic_median_two"] = float(np.nanmedian(stat)) if np.isfinite(stat).any() else float("nan")
+            inc = np.concatenate([r["increment_statistic"][r["truth_two_10g"]] for r in rs])
+            d["increment_median_two"] = float(np.nanmedian(inc)) if np.isfinite(inc).any() else float("nan")
         if two.size:  # the pair where the window identified it, against the truth
             sel = [r["truth_two_10g"] & r["identifiable"] for r in rs]
             n_id = int(sum(m.sum() for m in sel))
@@ -214,9 +283,15 @@ def rates(runs: list[dict], threshold: float) -> dict:
                 d["pair_s_err_mm"] = np.mean(err, axis=0).tolist()
                 d["pair_s_within_1mm"] = float(np.mean(err <= 1.0))
                 d["pair_coverage95"] = float(cov.mean())
-        one = np.concatenate([r["statistic"][r["truth_contact"] & (r["truth_n"] <= 1)] for r in rs])
+        one_rows = [r["truth_contact"] & (r["truth_n"] <= 1) for r in rs]
+        one = np.concatenate([r["statistic"][m] for r, m in zip(rs, one_rows)])
         if np.isfinite(one).any():
             d["statistic_median_one"] = float(np.nanmedian(one))
+        inc = np.concatenate([r["increment_statistic"][m] for r, m in zip(rs, one_rows)])
+        if np.isfinite(inc).any():
+            d["increment_q95_one"] = float(np.nanquantile(inc, 0.95))
+        glr = np.concatenate([(~r["from_increment"] & np.isfinite(r["statistic"]))[m] for r, m in zip(rs, one_rows)])
+        d["glr_decided_frac"] = float(glr.mean()) if glr.size else float("nan")
         d["failed_windows"] = int(sum(r["failed_windows"] for r in rs))
         out[name] = d
     return out
@@ -235,16 +310,54 @@ def main(argv: list[str] | None = None) -> int:
         "--curve",
         type=float,
         nargs="*",
-        default=[1.0, 2.0, 5.0, 10.0, 20.0, 50.0],
-        help="further thresholds at which the test draws' rates are given (an operating curve)",
+        default=[4.0, 9.0, 16.0, 25.0, 50.0, 100.0],
+        help="further increment thresholds d2* at which the test draws' rates are given (an operating curve)",
     )
+    ap.add_argument("--window", type=float, default=None, help="the detector's window [s] (default: its option's)")
+    ap.add_argument("--glr-share", type=float, default=0.5, help="share of the false-alarm budget given to the GLR")
+    ap.add_argument("--save-rows", default=None, help="write every member's per-row statistics and truth to this .npz")
+    ap.add_argument("--cache", default=None, help="directory keeping the simulated members (reruns skip the twin)")
     a = ap.parse_args(argv)
+    from bayes_proprio.models.multicontact import TwoContactOptions
+
+    opt = TwoContactOptions()
     t0 = time.perf_counter()
-    cal = simulate_all(a.scenarios, a.draws, a.seed, a.duration, a.workers)
-    thr, per = threshold_for(cal, a.alpha)
-    test = cal if a.test_seed is None else simulate_all(a.scenarios, a.draws, a.test_seed, a.duration, a.workers)
+    if a.window is not None:
+        opt = TwoContactOptions(window_s=a.window)
+    cal = simulate_all(a.scenarios, a.draws, a.seed, a.duration, a.workers, a.cache, a.window)
+    thr, lam, per = threshold_for(cal, a.alpha, opt.in_place_d2, a.glr_share)
+    test = (
+        cal
+        if a.test_seed is None
+        else simulate_all(a.scenarios, a.draws, a.test_seed, a.duration, a.workers, a.cache, a.window)
+    )
+    if a.save_rows:
+        keys = (
+            "t",
+            "statistic",
+            "increment_statistic",
+            "from_increment",
+            "probability",
+            "truth_contact",
+            "truth_n",
+            "truth_two_10g",
+        )
+        np.savez_compressed(
+            a.save_rows,
+            **{
+                f"{which}/{r['scenario']}/{r['member']}/{k}": r[k]
+                for which, runs in (("calibration", cal), ("test", test))
+                for r in runs
+                for k in keys
+            },
+        )
     fig = {
         "physics": "exact",
+        "detector": "increment test (models/increment.py) where an anchor exists, window GLR before",
+        "glr_threshold": lam,
+        "glr_share": a.glr_share,
+        "window_s": opt.window_s,
+        "in_place_d2": opt.in_place_d2,
         "alpha": a.alpha,
         "threshold": thr,
         "threshold_per_scenario": per,
@@ -252,17 +365,19 @@ def main(argv: list[str] | None = None) -> int:
         "test_seed": a.test_seed,
         "draws_per_scenario": a.draws,
         "in_sample": a.test_seed is None,
-        "calibration": rates(cal, thr),
-        "test": rates(test, thr),
+        "calibration": rates(cal, thr, lam),
+        "test": rates(test, thr, lam),
         "curve": {
-            f"{c:g}": {k: {q: v[q] for q in ("false_alarm", "detect") if q in v} for k, v in rates(test, c).items()}
+            f"{c:g}": {
+                k: {q: v[q] for q in ("false_alarm", "detect") if q in v} for k, v in rates(test, c, lam).items()
+            }
             for c in a.curve
         },
         "wall_s": time.perf_counter() - t0,
         "machine": machine(),
     }
     print(
-        f"threshold Lambda* = {thr:.2f} for {a.alpha:.0%} false alarms per single-contact scenario "
+        f"thresholds d2* = {thr:.2f}, Lambda* = {lam:.2f} for {a.alpha:.0%} false alarms per single-contact scenario "
         f"({a.draws} draws each, seed {a.seed})"
     )
     for name, d in fig["test"].items():
