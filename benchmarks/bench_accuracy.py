@@ -52,7 +52,7 @@ def evaluate_scenario(name: str, duration: float | None, estimators: tuple[str, 
     truth = truth_of(res)
     sides = res.truth.contact_sides
     side = float(sides[0]) if len(sides) else -1.0
-    out = {"_simulate_s": t_sim, "_failed_truth_states": int(res.n_failed)}
+    out: dict[str, float | dict[str, float]] = {"_simulate_s": t_sim, "_failed_truth_states": int(res.n_failed)}
     for est in estimators:
         t0 = time.perf_counter()
         r = estimator_series(est, res.design, samples, side)

@@ -104,16 +104,15 @@ def replay(design, samples, side: float, options=None) -> dict:
                     if contact.in_contact:
                         det.add(smp.t, wc, n_ft, d if n_enc else None, n_enc, model_tensions(tension, slack))
                 t_out.append(smp.t)
-                last = det.last
-                have = last is not None and contact.in_contact
-                lam.append(last.statistic if have else np.nan)
-                inc.append(last.increment.statistic if have and last.increment is not None else np.nan)
-                src.append(last.source == "increment" if have else False)
-                prob.append(last.probability if have else 0.0)
+                last = det.last if contact.in_contact else None
+                lam.append(last.statistic if last is not None else np.nan)
+                inc.append(last.increment.statistic if last is not None and last.increment is not None else np.nan)
+                src.append(last.source == "increment" if last is not None else False)
+                prob.append(last.probability if last is not None else 0.0)
                 on.append(contact.in_contact)
-                ident.append(bool(have and last.identifiable))
-                pair_s.append(last.s if have else np.full(2, np.nan))
-                pair_int.append(last.s_interval if have else np.full((2, 2), np.nan))
+                ident.append(bool(last is not None and last.identifiable))
+                pair_s.append(last.s if last is not None else np.full(2, np.nan))
+                pair_int.append(last.s_interval if last is not None else np.full((2, 2), np.nan))
             tension = smp.values
     return {
         "t": np.asarray(t_out),

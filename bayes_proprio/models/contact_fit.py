@@ -151,7 +151,9 @@ def _rows_map(C: np.ndarray | None, k: int) -> np.ndarray | None:
     return C
 
 
-def _prior(eta_mean: np.ndarray | None, eta_std: np.ndarray | float | None, n_cab: int, start: int):
+def _prior(
+    eta_mean: np.ndarray | None, eta_std: np.ndarray | float | None, n_cab: int, start: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if eta_mean is None:
         return np.zeros(0, int), np.zeros(0), np.zeros((0, 0))
     m = np.asarray(eta_mean, float).reshape(n_cab)
@@ -192,13 +194,13 @@ def fit_one_contact(
 
     C = _rows_map(rows_map, z.size)
 
-    def fun(x):
+    def fun(x: np.ndarray) -> np.ndarray:
         h = model.predict(x[None], tensions, streams)[0][0]
         if not np.isfinite(h).all():
             raise InputError("single-contact chain solve did not converge")
-        return h if C is None else C @ h
+        return np.asarray(h if C is None else C @ h, dtype=np.float64)
 
-    def jac(x):
+    def jac(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h, H, b = model.jacobian(x, tensions, streams, True)
         if not np.isfinite(H).all() or not np.isfinite(h).all():
             raise InputError("single-contact chain solve did not converge")
@@ -208,12 +210,12 @@ def fit_one_contact(
     hold = np.asarray(fixed, int)
     x_held = x0[hold].copy()
 
-    def project(x):
+    def project(x: np.ndarray) -> np.ndarray:
         x = lay.clip(x)
         x[hold] = x_held
         return x
 
-    def jac_held(x):
+    def jac_held(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h, H = jac(x)
         H = H.copy()
         H[:, hold] = 0.0  # held: no step, no information
@@ -251,7 +253,7 @@ def fit_two_contacts(
         raise ShapeError(f"p0 must have shape ({model.dim},) [F1x, F1z, s1, F2x, F2z, s2, eta], got {p0.shape}")
     L = model.chain.length
 
-    def project(p):
+    def project(p: np.ndarray) -> np.ndarray:
         q = p.copy()
         gap = MIN_SEPARATION_MM + 0.1  # room for the Jacobian's step on s2
         q[2] = np.clip(q[2], gap, L)
@@ -261,13 +263,13 @@ def fit_two_contacts(
 
     C = _rows_map(rows_map, z.size)
 
-    def fun(p):
+    def fun(p: np.ndarray) -> np.ndarray:
         h = model.predict(p[None], tensions, streams)[0][0]
         if not np.isfinite(h).all():
             raise InputError("two-contact chain solve did not converge")
-        return h if C is None else C @ h
+        return np.asarray(h if C is None else C @ h, dtype=np.float64)
 
-    def jac(p):
+    def jac(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h, H, _ = model.jacobian(p, tensions, streams)
         return (h, H) if C is None else (C @ h, C @ H)
 

@@ -119,7 +119,7 @@ class TwoContactModel:
         return T
 
     # ------------------------------------------------------------------ function
-    def solve(self, P: np.ndarray, tensions: np.ndarray, warm=None) -> ChainBatch:
+    def solve(self, P: np.ndarray, tensions: np.ndarray, warm: ChainBatch | None = None) -> ChainBatch:
         """Chain solves of the parameters ``P`` (B, 6 + n_cab) with ``tensions`` (n_cab,) or (B, n_cab) [N]."""
         P = self.check(P)
         B = P.shape[0]
@@ -132,7 +132,11 @@ class TwoContactModel:
         return self.chain.solve_force_batch(T, F, s, P[:, N_THETA:], on, self.model.side, warm)
 
     def predict(
-        self, P: np.ndarray, tensions: np.ndarray, streams: Sequence[str] | None = None, warm=None
+        self,
+        P: np.ndarray,
+        tensions: np.ndarray,
+        streams: Sequence[str] | None = None,
+        warm: ChainBatch | None = None,
     ) -> tuple[np.ndarray, ChainBatch]:
         """Predicted measurements (B, m) of the blocks ``streams`` and the chain solutions; rows
         whose solve did not converge are NaN."""
@@ -213,7 +217,7 @@ class TwoContactModel:
             keep[: self.n_cables] = T > slack_n
         Hk, Rk = H[keep], R[np.ix_(keep, keep)]
         J = Hk.T @ np.linalg.solve(Rk, Hk)
-        return 0.5 * (J + J.T)
+        return np.asarray(0.5 * (J + J.T), dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -291,7 +295,7 @@ def theta_information(J: np.ndarray, eta_known: bool = False) -> np.ndarray:
         return Jtt.copy()
     Jte, Jee = J[:N_THETA, N_THETA:], J[N_THETA:, N_THETA:]
     out = Jtt - Jte @ np.linalg.pinv(Jee, rcond=1e-12, hermitian=True) @ Jte.T
-    return 0.5 * (out + out.T)
+    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
 
 
 def segment_information(
