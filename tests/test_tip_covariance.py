@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 from filterpy.kalman import MerweScaledSigmaPoints
 
+from bayes_proprio.errors import InputError
 from bayes_proprio.filters.online import FilterOptions, OnlineEstimator
-from bayes_proprio.filters.tip_covariance import linearised_tip_covariance, unscented_tip_covariance
+from bayes_proprio.filters.tip_covariance import (
+    PosteriorTipTransform,
+    linearised_tip_covariance,
+    unscented_tip_covariance,
+)
+from bayes_proprio.mechanics.chain import ChainModel
 from bayes_proprio.pipeline import ListSink, SessionSink, run_online
 from bayes_proprio.samples import Stream
 from bayes_proprio.session import SessionWriter, read_estimates
@@ -86,3 +92,74 @@ def test_session_sink_stores_tip_cov_and_nis_flags(ncr, contact_stream, tmp_path
     assert not e.extra["solve_failed"].any()
     assert e.extra["tip_cov"].shape == (len(e.t), 3, 3)
     np.testing.assert_allclose(e.extra["tip_cov"], np.array([x.tip_cov for x in keep.estimates]))
+
+
+@pytest.fixture(scope="module")
+def posterior(ncr):
+    """A contact posterior of the EKF's size: force sd tens of mN, s_c sd 0.6 mm, eta sd 0.15,
+    correlated; the model's input one cable pulled at 3 N."""
+    from bayes_proprio.models.measurement import MeasurementModel
+
+    model = MeasurementModel(ChainModel(ncr, tol=1e-6), side=-1.0)
+    x = np.array([-0.15, 0.0, 0.05, 13.0, 0.2, -0.3])
+    sd = np.array([0.04, 0.01, 0.03, 0.6, 0.15, 0.15])
+    rng = np.random.default_rng(3)
+    C = np.corrcoef(rng.normal(size=(6, 12)))  # a random correlation matrix, well conditioned
+    return model, x, C * np.outer(sd, sd), np.array([3.0, 0.5])
+
+
+def test_ekf_tip_covariance_by_unscented_transform_matches_monte_carlo(posterior):
+    model, x, P, T = posterior
+    ut = PosteriorTipTransform.merwe(len(x))
+    C, batch = ut.tip_covariance(model, x, P, T, in_contact=True)
+    assert len(batch) == 2 * len(x) + 1 and batch.converged.all()
+    # the posterior through the chain: 4000 draws (inside the box: eta and s_c stay far from it)
+    draws = np.random.default_rng(7).multivariate_normal(x, P, size=4000)
+    mc = model.solve(draws, T, True)
+    assert mc.converged.all()
+    tips = mc.tip_positions()
+    C_mc = np.cov(tips.T)
+    assert C[0, 0] > 1e-3  # a contact this uncertain moves the tip by tenths of a mm
+    np.testing.assert_allclose(C[1], 0.0, atol=1e-12)  # planar chain
+    # standard deviations within 5 % and the x-z correlation within 0.01 (sampling: ~1.1 % and 1e-3)
+    xz = [0, 2]
+    np.testing.assert_allclose(np.sqrt(np.diag(C)[xz]), np.sqrt(np.diag(C_mc)[xz]), rtol=0.05)
+    rho = C[0, 2] / np.sqrt(C[0, 0] * C[2, 2])
+    rho_mc = C_mc[0, 2] / np.sqrt(C_mc[0, 0] * C_mc[2, 2])
+    assert abs(rho - rho_mc) < 0.01
+    # warm-started from its own last batch, the same answer
+    C2, _ = ut.tip_covariance(model, x, P, T, True, warm=batch)
+    np.testing.assert_allclose(C2, C, rtol=1e-4, atol=1e-9)
+
+
+def test_tip_transform_skips_inert_points_without_contact(posterior):
+    model, x, P, T = posterior
+    ut = PosteriorTipTransform.merwe(len(x))
+    P_free = P.copy()
+    P_free[:4, 4:] = P_free[4:, :4] = 0.0  # without contact the force and s_c are apart from eta
+    C_all, b_all = ut.tip_covariance(model, x, P_free, T, False, skip_inert=False)
+    C, b = ut.tip_covariance(model, x, P_free, T, False)
+    assert len(b) == 1 + 2 * 2 < len(b_all)
+    np.testing.assert_allclose(C, C_all, rtol=1e-6, atol=1e-12)
+
+
+def test_ekf_reports_the_unscented_tip_covariance(ncr, contact_stream):
+    samples, _ = contact_stream
+    samples = samples[: len(samples) * 3 // 5]  # into the contact (onset at 0.8 of 1.6 s)
+    by = {}
+    for method in ("unscented", "linearised"):
+        est = list(OnlineEstimator(ncr, FilterOptions(kind="ekf", tip_covariance=method)).run(samples))
+        assert any(e.in_contact for e in est)
+        by[method] = np.array([e.tip_cov for e in est if e.in_contact])
+    assert np.isfinite(by["unscented"]).all()
+    # the two describe the same spread where the shape is nearly linear in the state, but differ
+    sd_u, sd_l = (np.sqrt(by[k][:, 0, 0]) for k in ("unscented", "linearised"))
+    assert 0.5 < np.median(sd_u / sd_l) < 2.0
+    assert not np.allclose(by["unscented"], by["linearised"])
+
+
+def test_bad_tip_covariance_option_is_refused():
+    with pytest.raises(InputError, match="tip_covariance"):
+        FilterOptions(kind="ekf", tip_covariance="jacobian")
+    with pytest.raises(InputError, match="P_prior"):
+        unscented_tip_covariance(np.zeros((3, 1)), np.zeros((3, 3)), np.ones(3), np.ones(3), np.eye(1))

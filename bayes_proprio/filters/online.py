@@ -68,8 +68,13 @@ from .ekf import GuardedEKF
 from .health import EstimatorHealth
 from .nis import NISMonitor, reference_nis
 from .options import Counters, FilterOptions
-from .tip_covariance import linearised_tip_covariance, tension_tip_sensitivity, unscented_tip_covariance
-from .ukf import BatchedUKF, extrapolate_beyond_bounds
+from .tip_covariance import (
+    PosteriorTipTransform,
+    linearised_tip_covariance,
+    tension_tip_sensitivity,
+    unscented_tip_covariance,
+)
+from .ukf import BatchedUKF, extrapolate_beyond_bounds, rows_that_move
 
 __all__ = ["Counters", "FilterOptions", "NISMonitor", "OnlineEstimator", "reference_nis"]
 
@@ -150,6 +155,13 @@ class OnlineEstimator:
         self._dT = 1e-3  # N, step of the tension sensitivity
         self._tip = np.full(3, np.nan)  # tip position of the last updated mean [mm]
         self._tip_cov = np.full((3, 3), np.nan)  # and its covariance [mm^2] (tip_covariance.py)
+        # the EKF's: the unscented transform of the shape on its posterior, with the UKF's points
+        self._tip_transform = (
+            PosteriorTipTransform.merwe(dim, pd_floor=1e-12 if opt.pd_floor is None else opt.pd_floor)
+            if opt.kind == "ekf" and opt.tip_covariance == "unscented"
+            else None
+        )
+        self._tip_warm: ChainBatch | None = None  # its last batch of solved sigma points
         self._tip_sens: np.ndarray | None = None  # dp_tip/dT [mm/N] at the mean
         self._sens: np.ndarray | None = None  # dDelta/dT [mm/N] at the mean
         self._nis_white = float("nan")
@@ -434,6 +446,7 @@ class OnlineEstimator:
         self.baseline = Algorithm1(self.model, use_torques=self.model.use_torques, threshold_sigma=0.0)
         self._force_info = {}
         self._warm = None
+        self._tip_warm = None
         self._sens = None
         self._G = None
         self._parameter_cov = DesignConsider.parameter_covariance(self.model)
@@ -462,6 +475,7 @@ class OnlineEstimator:
         self.core.x[self.layout.eta] = np.clip(eta, -1.0, 1.0) if np.isfinite(eta).all() else self._x0[self.layout.eta]
         self.contact.reset()
         self._warm = None
+        self._tip_warm = None
         self.nis_monitor.reset()
 
     def _onset(self, t: float, T, w_raw, tension: np.ndarray, disp) -> np.ndarray:
@@ -527,10 +541,7 @@ class OnlineEstimator:
         """
         if in_contact or not self.options.skip_inert_sigma_points:
             return None
-        d = sig[:, self.layout.eta] - sig[0, self.layout.eta]
-        moved = np.any(d != 0.0, axis=1)
-        moved[0] = True
-        return None if moved.all() else np.flatnonzero(moved)
+        return rows_that_move(sig, self.layout.eta)
 
     def _noises(self, streams, n_ft, n_enc, batch, T):
         """The update's noise ``R`` and the sensors' one the NIS monitor tests against."""
@@ -632,10 +643,18 @@ class OnlineEstimator:
                 k = np.flatnonzero(keep)
                 z, hx, H, R, Rw = z[k], hx[k], H[k], R[k[:, None], k], Rw[k[:, None], k]
             ok = self.core.update_linearised(z, R, hx, H)
-            if ok:  # the tip's Jacobian from the same forward differences
-                inp = batch.inputs
-                Xd = np.column_stack([inp["force"][:, 0], inp["s_c"][:, 0], inp["eta"]])
-                self._tip_cov = linearised_tip_covariance(batch.tip_positions(), np.diag(Xd[1:] - Xd[0]), self.core.P)
+            if ok:
+                C = None
+                if self._tip_transform is not None:  # the shape's unscented transform on the posterior
+                    warm_tip = batch[0] if self._tip_warm is None else self._tip_warm
+                    C, self._tip_warm = self._tip_transform.tip_covariance(
+                        m, self.core.x, self.core.P, T, on, warm_tip, self.options.skip_inert_sigma_points
+                    )
+                if C is None or not np.isfinite(C).all():  # the tip's Jacobian from the same forward differences
+                    inp = batch.inputs
+                    Xd = np.column_stack([inp["force"][:, 0], inp["s_c"][:, 0], inp["eta"]])
+                    C = linearised_tip_covariance(batch.tip_positions(), np.diag(Xd[1:] - Xd[0]), self.core.P)
+                self._tip_cov = C
         if ok:
             Gk = None
             consider = self.consider

@@ -21,7 +21,10 @@ from ..models.multicontact import TwoContactOptions
 from ..samples import Stream
 from .health import HealthOptions
 
-__all__ = ["Counters", "FilterOptions"]
+__all__ = ["TIP_COVARIANCE_METHODS", "Counters", "FilterOptions"]
+
+#: how the EKF's tip covariance is had (:attr:`FilterOptions.tip_covariance`)
+TIP_COVARIANCE_METHODS = ("unscented", "linearised")
 
 
 @dataclass
@@ -108,6 +111,14 @@ class FilterOptions:
     skip_inert_sigma_points : bool
         UKF: without contact, solve the chain only at the sigma points that move ``eta``
         (:meth:`OnlineEstimator._solved_sigma_points`); False solves every sigma point.
+    tip_covariance : {"unscented", "linearised"}
+        EKF: how the reported tip covariance is had.  ``"unscented"`` (default): the unscented
+        transform of the shape on the posterior, its sigma points solved through the chain in
+        one warm-started batch per update (:class:`~.tip_covariance.PosteriorTipTransform`;
+        without contact only the points that move ``eta``); a point that does not converge
+        leaves that update to the linearised form.  ``"linearised"``: ``J_p P^+ J_p^T`` with the
+        tip's Jacobian from the update's own forward differences (no extra solve).  The UKF's is
+        always the unscented transform of its own (prior) sigma points.
     health : HealthOptions
         Limits of the fault screening and the garbage/divergence monitor (:mod:`.health`):
         out-of-range samples are skipped, garbage F/T blocks left out, and the state is
@@ -146,6 +157,7 @@ class FilterOptions:
     sensitivity_every: int = 10
     extrapolate_beyond_bounds: bool = True
     skip_inert_sigma_points: bool = True
+    tip_covariance: str = "unscented"
     health: HealthOptions = field(default_factory=HealthOptions)
     friction_rule: str = "dahl"
     max_lag_s: float | None = None
@@ -156,6 +168,8 @@ class FilterOptions:
             raise InputError(f"max_lag_s = {self.max_lag_s!r} must be a time > 0 [s] (None: never aggregate)")
         if self.friction_rule not in FRICTION_RULES:
             raise InputError(f"friction_rule = {self.friction_rule!r}; use one of {FRICTION_RULES}")
+        if self.tip_covariance not in TIP_COVARIANCE_METHODS:
+            raise InputError(f"tip_covariance = {self.tip_covariance!r}; use one of {TIP_COVARIANCE_METHODS}")
         if self.kind not in ("ukf", "ekf", "baseline"):
             raise InputError(f"kind = {self.kind!r}; use 'ukf', 'ekf' or 'baseline'")
         if not (np.isfinite(self.s_c_std_floor) and self.s_c_std_floor >= 0):

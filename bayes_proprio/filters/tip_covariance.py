@@ -19,7 +19,16 @@ UKF (the unscented transform of the shape, on the update's prior sigma points
 depends on; with the tip appended to the measured outputs this is exactly the Kalman
 conditional, Sarkka 2013, Sec. 5.5).
 
-EKF (its own linearisation, the Jacobian of the tip by the update's forward differences):
+EKF (the unscented transform of the shape on its posterior, :class:`PosteriorTipTransform`:
+the sigma points :math:`\mathcal X_i^+` of :math:`(x^+, P^+)`, solved through the chain in one
+batch, and the same sums with nothing left to condition on):
+
+.. math::
+    \bar p = \sum_i W^m_i\, g(\mathcal X^+_i),\qquad
+    P_{pp}^+ = \sum_i W^c_i (g(\mathcal X^+_i) - \bar p)(\cdot)^T,
+
+or, with ``FilterOptions(tip_covariance="linearised")``, its own linearisation, the Jacobian of
+the tip by the update's forward differences:
 
 .. math::  P_{pp}^+ = J_p P^+ J_p^T.
 
@@ -37,23 +46,122 @@ are zero.
 
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-__all__ = ["linearised_tip_covariance", "tension_tip_sensitivity", "unscented_tip_covariance"]
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints
+
+from .._typing import FloatArray
+from ..errors import InputError
+from ..mechanics.chain import ChainBatch, ChainSolution
+from .ukf import merwe_sigma_points, rows_that_move
+
+if TYPE_CHECKING:
+    from ..models.measurement import MeasurementModel
+
+__all__ = [
+    "PosteriorTipTransform",
+    "linearised_tip_covariance",
+    "tension_tip_sensitivity",
+    "unscented_tip_covariance",
+]
 
 
 def unscented_tip_covariance(
-    sigmas: np.ndarray, tips: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, P_prior: np.ndarray, P_post: np.ndarray
+    sigmas: np.ndarray,
+    tips: np.ndarray,
+    Wm: np.ndarray,
+    Wc: np.ndarray,
+    P_prior: np.ndarray | None = None,
+    P_post: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Posterior tip covariance (3, 3) [mm^2] from the prior sigma points (N, n) and their tips (N, 3)."""
+    """Posterior tip covariance (3, 3) [mm^2] from sigma points (N, n) and their tips (N, 3).
+
+    With ``P_prior`` and ``P_post`` the points are the update's prior ones and the tip is
+    conditioned on what the update learnt (``P_pp - G (P^- - P^+) G^T``); without them the
+    points are the posterior's own and the answer is their ``P_pp``.
+    """
     pm = Wm @ tips
     dp = tips - pm
-    dx = sigmas - sigmas[0]
     Ppp = (Wc[:, None] * dp).T @ dp
+    if P_prior is None or P_post is None:
+        if not (P_prior is None and P_post is None):
+            raise InputError("unscented_tip_covariance: give both P_prior and P_post (prior points), or neither")
+        return 0.5 * (Ppp + Ppp.T)
+    dx = sigmas - sigmas[0]
     Pxp = (Wc[:, None] * dx).T @ dp
     G = np.linalg.solve(P_prior, Pxp).T  # (3, n): P_xp^T P^-1 (P symmetric)
     C = Ppp - G @ (P_prior - P_post) @ G.T
     return 0.5 * (C + C.T)
+
+
+@dataclass(frozen=True)
+class PosteriorTipTransform:
+    """The unscented transform of the shape on a posterior ``(x, P)``: the tip covariance.
+
+    Merwe's scaled sigma points of ``(x, P)`` (:func:`~.ukf.merwe_sigma_points`, the UKF's),
+    solved through the chain in one batch (:meth:`MeasurementModel.solve`: the mean first, every
+    other point warm-started from its last solution moved as the mean's), and
+    :func:`unscented_tip_covariance` of their tips.
+
+    Without contact the chain does not look at the force or ``s_c``: a sigma point that differs
+    from the mean only there has the mean's tip and is not solved (``skip_inert``).
+
+    Attributes
+    ----------
+    Wm, Wc : ndarray (2n + 1,)  the weights of the mean and of the covariance
+    spread : float  ``c = sqrt(n + lambda)``
+    pd_floor : float  the sigma points' positive-definiteness guard (:mod:`.safeguards`)
+    """
+
+    Wm: FloatArray
+    Wc: FloatArray
+    spread: float
+    pd_floor: float
+
+    @classmethod
+    def merwe(
+        cls, dim: int, alpha: float = 0.5, beta: float = 2.0, kappa: float = 0.0, pd_floor: float = 1e-12
+    ) -> PosteriorTipTransform:
+        """The transform of ``dim`` states with filterpy's ``MerweScaledSigmaPoints(alpha, beta,
+        kappa)`` (the UKF's defaults)."""
+        pts = MerweScaledSigmaPoints(dim, alpha=alpha, beta=beta, kappa=kappa)
+        spread = float(np.sqrt(alpha**2 * (dim + kappa)))
+        return cls(np.asarray(pts.Wm, dtype=np.float64), np.asarray(pts.Wc, dtype=np.float64), spread, pd_floor)
+
+    def tip_covariance(
+        self,
+        model: MeasurementModel,
+        x: np.ndarray,
+        P: np.ndarray,
+        tensions: np.ndarray,
+        in_contact: bool,
+        warm: ChainBatch | ChainSolution | None = None,
+        skip_inert: bool = True,
+    ) -> tuple[FloatArray, ChainBatch]:
+        """The tip covariance (3, 3) [mm^2] of the state ``x`` (n,) with covariance ``P`` (n, n)
+        under the model's input ``tensions`` (n_cab,) [N]; also the batch of the solved points
+        (the next call's ``warm``; a batch of another size warm-starts every row from its mean's).
+
+        NaN if a sigma point's solve did not converge.
+        """
+        lay = model.layout
+        _, sig, _ = merwe_sigma_points(x, P, self.spread, self.pd_floor)
+        rows = rows_that_move(sig, lay.eta) if skip_inert and not in_contact else None
+        X = sig if rows is None else sig[rows]
+        if isinstance(warm, ChainBatch) and len(warm) != len(X):
+            warm = warm[0]
+        batch = model.solve(X, tensions, in_contact, warm, shift_warm=True)
+        tp = batch.tip_positions()
+        if not batch.converged.all():
+            return np.full((3, 3), np.nan), batch
+        if rows is None:
+            tips = tp
+        else:
+            tips = np.repeat(tp[:1], len(sig), axis=0)
+            tips[rows] = tp
+        return np.asarray(unscented_tip_covariance(sig, tips, self.Wm, self.Wc), dtype=np.float64), batch
 
 
 def linearised_tip_covariance(tips: np.ndarray, steps: np.ndarray, P_post: np.ndarray) -> np.ndarray:

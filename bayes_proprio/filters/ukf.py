@@ -31,7 +31,7 @@ from .._typing import FloatArray
 from . import _core
 from .safeguards import guarded_cholesky
 
-__all__ = ["BatchedUKF", "extrapolate_beyond_bounds"]
+__all__ = ["BatchedUKF", "extrapolate_beyond_bounds", "merwe_sigma_points", "rows_that_move"]
 
 
 class BatchedUKF(UnscentedKalmanFilter):
@@ -78,15 +78,9 @@ class BatchedUKF(UnscentedKalmanFilter):
         """
         if self.pd_floor is None:
             return self.points_fn.sigma_points(self.x, self.P)
-        x = np.ascontiguousarray(self.x, dtype=float)
-        P, sig, ok = _core.sigma_points(x, np.ascontiguousarray(self.P, dtype=float), self._spread, self.pd_floor)
-        if ok:  # the compiled Cholesky passed the guard: P is only symmetrised
-            self.P = P
-            return sig
-        self.P, L, hit = guarded_cholesky(P, self.pd_floor)
+        self.P, sig, hit = merwe_sigma_points(self.x, self.P, self._spread, self.pd_floor)
         self.pd_guard_hits += int(hit)
-        U = self._spread * L.T  # n + lambda = alpha^2 (n + kappa)
-        return np.concatenate([x[None], x + U, x - U])
+        return sig
 
     def update_batched(
         self,
@@ -124,6 +118,49 @@ class BatchedUKF(UnscentedKalmanFilter):
         self.x_post, self.P_post = x.copy(), P.copy()
         self._log_likelihood = self._likelihood = self._mahalanobis = None
         return True
+
+
+def merwe_sigma_points(
+    x: np.ndarray, P: np.ndarray, spread: float, pd_floor: float
+) -> tuple[FloatArray, FloatArray, bool]:
+    r"""Merwe's scaled sigma points of ``(x, P)`` behind the positive-definiteness guard.
+
+    .. math::  \mathcal X_0 = x,\quad \mathcal X_{k} = x + c\,L_{:,k},\quad
+        \mathcal X_{n+k} = x - c\,L_{:,k},\qquad L L^T = P,\quad c = \sqrt{n + \lambda}
+
+    (filterpy's ``MerweScaledSigmaPoints.sigma_points``, whose ``U = c L^T``).  ``L`` is the
+    compiled Cholesky factor of the symmetrised ``P`` when ``P`` passes the guard as it is, else
+    the factor of :func:`~.safeguards.guarded_cholesky` (its eigenvalues clipped at ``pd_floor``).
+
+    Parameters
+    ----------
+    x : ndarray (n,)  mean
+    P : ndarray (n, n)  covariance
+    spread : float  ``c = sqrt(n + lambda) = alpha sqrt(n + kappa)``
+    pd_floor : float  the guard's eigenvalue floor
+
+    Returns
+    -------
+    P : ndarray (n, n)  the covariance the points were drawn from (symmetrised, guarded)
+    sigmas : ndarray (2n + 1, n)
+    repaired : bool  whether the guard had to clip an eigenvalue
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    Ps, sig, ok = _core.sigma_points(x, np.ascontiguousarray(P, dtype=float), spread, pd_floor)
+    if ok:  # the compiled Cholesky passed the guard: P is only symmetrised
+        return Ps, sig, False
+    Pg, L, hit = guarded_cholesky(Ps, pd_floor)
+    U = spread * L.T
+    return Pg, np.concatenate([x[None], x + U, x - U]), hit
+
+
+def rows_that_move(sigmas: np.ndarray, columns: slice | np.ndarray) -> np.ndarray | None:
+    """Rows of the sigma points ``sigmas`` (N, n) that differ from the mean (row 0, always kept)
+    in ``columns``: the points a model that looks only at those states must evaluate (the others
+    predict what the mean does).  None: every row."""
+    moved = np.any(sigmas[:, columns] != sigmas[0, columns], axis=1)
+    moved[0] = True
+    return None if moved.all() else np.flatnonzero(moved)
 
 
 def extrapolate_beyond_bounds(sigmas: np.ndarray, Z: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
