@@ -51,14 +51,16 @@ from ..models.baseline import Algorithm1
 from ..models.contact import ContactRule
 from ..models.friction import FrictionTurnover
 from ..models.measurement import MeasurementModel, NoiseModel
-from ..models.offsets import OffsetSelfCalibration, cables_still
+from ..models.offsets import OffsetSelfCalibration
 from ..models.process import RegimeRandomWalk
 from ..models.regime import RegimeDetector
 from .backends import METHODS, BackEndSettings, SessionGraph, batch_fixed_lag, full_batch, isam2
 from .consider import design_consider
 from .graph import GraphPlan, PriorSettings, plan_graph
 from .keyframes import Keyframes, build_keyframes, stream_arrays
+from .offline_offsets import calibrate_offsets, calibrated_bias
 from .result import SmootherError, SmootherResult, floor_s_c_std, place_tip_contacts, tip_contact_segments
+from .run_report import run_diagnostics, run_status
 from .uncertainty import propagate_shape
 
 __all__ = [
@@ -297,33 +299,11 @@ class SessionSmoother:
         kf = build(self.bias)
         self.offset_calibration = None
         if self.self_calibrate_offsets and self.model.use_torques:
-            cal = OffsetSelfCalibration(self.design, self.model.noise_model)
-            free = ~kf.in_contact & (kf.n_ft > 0)
-            for t_on, t_off in kf.segments:  # the hold-off: a contact's force rises and decays below the threshold
-                free &= ~((kf.t >= t_on - cal.holdoff_s) & (kf.t <= t_off + cal.holdoff_s))
-            # the force bias only where the encoders stayed still around the keyframe (models/offsets.py)
-            d = kf.displacement
-            still = np.zeros(len(kf.t), bool)
-            for j in range(1, len(kf.t) - 1):
-                still[j] = cables_still(d[j - 1 : j + 2])
-            for k in np.flatnonzero(free):
-                cal.add(
-                    kf.wrench[k, 3:],
-                    kf.tensions[k],
-                    int(kf.n_ft[k]),
-                    n_tension=int(kf.n_tension[k]),
-                    force=kf.wrench[k, :3] if still[k] else None,
-                )
-            if cal.blocks:
+            cal = calibrate_offsets(kf, self.design, self.model.noise_model)
+            if cal is not None:
                 self.offset_calibration = cal
                 self._use_design(cal.calibrated_design(), cal.std)
-                # the offsets and the moment bias together are what fits the contact-free moments
-                bias = np.zeros(6) if self.bias is None else self.bias.copy()
-                if cal.moment_bias is not None:
-                    bias[3:] += cal.moment_bias
-                if cal.settled_force_bias is not None:  # what the contact-free forces share
-                    bias[:3] += cal.settled_force_bias
-                kf = build(bias)
+                kf = build(calibrated_bias(self.bias, cal))
         return kf
 
     def _use_design(self, design: RobotDesign, offset_std: np.ndarray | None = None) -> None:
@@ -455,52 +435,11 @@ class SessionSmoother:
         )
         t3 = time.perf_counter()
         counts = linearization_counts(lins)
-        failures = counts["chain_failures"]
-        status = []
-        converged = bool(diag.pop("converged", True))
-        why = diag.pop("not_converged", "optimiser-not-converged")
-        if not converged:
-            status.append(why)
-        if failures:
-            status.append(f"chain-solve-failures={failures}")
-            converged = False
-        if plan.refused_onsets:
-            status.append(f"onsets-rejected={plan.refused_onsets}")
-        if shape.failed.any():
-            status.append(f"shape-solve-failures={int(shape.failed.sum())}")
-        if consider_failures:
-            status.append(f"consider-solve-failures={consider_failures}")
+        status, converged = run_status(diag, counts, plan, shape, consider_failures)
         diag.update(
-            {
-                "keyframes": len(items),
-                **counts,
-                "consider_failures": consider_failures,
-                "baseline_evaluations": plan.baseline_evaluations,
-                "refused_onsets": plan.refused_onsets,
-                "init_solve_failures": plan.init_solve_failures,
-                "counters": plan.keyframes.counters,
-                "segments": [list(s) for s in plan.keyframes.segments],
-                "tip_contacts": [
-                    {"t_on": float(plan.keyframes.t[a]), "t_off": float(plan.keyframes.t[b - 1]), "d": d}
-                    for a, b, d in tips
-                ],
-                "offsets_mm": [c.offset for c in self.design.cables],
-                "offsets_std_mm": None if self.offset_calibration is None else self.offset_calibration.std.tolist(),
-                "moment_bias_nmm": (
-                    None
-                    if self.offset_calibration is None or self.offset_calibration.moment_bias is None
-                    else self.offset_calibration.moment_bias.tolist()
-                ),
-                "force_bias_n": (
-                    None
-                    if self.offset_calibration is None or self.offset_calibration.settled_force_bias is None
-                    else self.offset_calibration.settled_force_bias.tolist()
-                ),
-                "time_front_end_s": t1 - t0,
-                "time_back_end_s": t2 - t1,
-                "time_shape_s": t3 - t2,
-                "time_total_s": t3 - t0,
-            }
+            run_diagnostics(
+                plan, counts, consider_failures, tips, self.design, self.offset_calibration, (t0, t1, t2, t3)
+            )
         )
         regimes = [it.regime for it in items]
         return SmootherResult(
