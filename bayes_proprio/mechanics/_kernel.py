@@ -16,7 +16,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .._typing import BoolArray, FloatArray, IntArray
+from .._typing import FloatArray
+from ._batch_arrays import BatchLoads, BatchOutputs, JacobianCache, SolveSettings, WarmStarts
+from ._design_arrays import DesignArrays
 from ._layout import SPLIT_TOL, check_inputs, contact_radii, layout
 from ._newton import CONVERGED, LINE_SEARCH, MAX_ITER, NOT_FINITE, bcm_range_ok, solve_one
 from ._residual import FB_EPS, residual
@@ -42,57 +44,21 @@ __all__ = [
 
 @njit(cache=True)
 def solve_batch(
-    mode: int,
-    el: FloatArray,
-    n_el: int,
-    n_flex: int,
-    tip_length: float,
-    ch_len: FloatArray,
-    cab: FloatArray,
-    c_mu: FloatArray,
-    c_comp: FloatArray,
-    xi_table: FloatArray,
-    E_A: float,
-    E_M: float,
-    bod: FloatArray,
-    opts: FloatArray,
-    T_meas: FloatArray,
-    eta: FloatArray,
-    Fc: FloatArray,
-    s_c: FloatArray,
-    contact_on: BoolArray,
-    side: FloatArray,
-    disp_set: FloatArray,
-    tip_wrench: FloatArray,
+    design: DesignArrays,
+    loads: BatchLoads,
+    warm: WarmStarts,
+    jac: JacobianCache,
+    out: BatchOutputs,
     xl: FloatArray | None,
-    q_warm: FloatArray,
-    x_warm: FloatArray,
-    sig_warm: IntArray,
-    tol: float,
-    maxit: int,
-    reuse_jacobian: bool,
-    exit_dir: FloatArray,
-    R_sb: FloatArray,
-    p_sb: FloatArray,
-    Jf: FloatArray,
-    LU: FloatArray,
-    piv: IntArray,
-    jmeta: IntArray,
-    out_q: FloatArray,
-    out_cab: FloatArray,
-    out_tsp: FloatArray,
-    out_pc: FloatArray,
-    out_status: FloatArray,
-    out_x: FloatArray,
-    out_ncall: IntArray,
-    out_body: IntArray,
-    out_zl: FloatArray,
-    out_w: FloatArray,
-    out_sig: IntArray,
-    out_tip: FloatArray,
-    shift_warm: bool,
+    settings: SolveSettings,
 ) -> None:
     """Solve a batch of chain states with up to K simultaneous contacts.
+
+    ``design`` the model's arrays (:class:`~._design_arrays.DesignArrays`), ``loads``
+    (:class:`~._batch_arrays.BatchLoads`), ``warm`` (:class:`~._batch_arrays.WarmStarts`),
+    ``jac`` the Jacobians kept across calls (:class:`~._batch_arrays.JacobianCache`), ``out``
+    the buffers written (:class:`~._batch_arrays.BatchOutputs`), ``settings``
+    (:class:`~._batch_arrays.SolveSettings`); in the kernel's own names:
 
     Inputs per entry ``b``: ``T_meas[b]`` (n_cab) [N] (force mode) or initial tension guess
     (displacement mode), ``eta[b]`` (n_cab), ``Fc[b]`` (K, 3) [N, base frame], ``s_c[b]`` (K)
@@ -122,6 +88,19 @@ def solve_batch(
     the tip wrench, the weights and (with the in-plane disk-normal convention) the removed
     disk-normal forces, all of which the base carries.
     """
+    mode, tol, maxit = settings.mode, settings.tol, settings.max_iterations
+    reuse_jacobian, shift_warm = settings.reuse_jacobian, settings.shift_warm
+    el, n_el, n_flex, tip_length = design.el, design.n_el, design.n_flex, design.tip_length
+    ch_len, cab, c_mu, c_comp, xi_table = design.ch_len, design.cab, design.mu, design.comp, design.xi
+    E_A, E_M, bod, opts = design.E_A, design.E_M, design.bod, design.opts
+    exit_dir, R_sb, p_sb = design.exit_dir, design.R_sb, design.p_sb
+    T_meas, eta, Fc, s_c, contact_on = loads.tensions, loads.eta, loads.force, loads.s_c, loads.in_contact
+    side, disp_set, tip_wrench = loads.side, loads.displacements, loads.tip_wrench
+    q_warm, x_warm, sig_warm = warm.q, warm.x, warm.signature
+    Jf, LU, piv, jmeta = jac.jacobian, jac.lu, jac.pivots, jac.valid
+    out_q, out_cab, out_tsp, out_pc, out_status = out.q, out.cables, out.span_tensions, out.contact_points, out.status
+    out_x, out_ncall, out_body, out_zl = out.unknowns, out.n_call, out.contact_body, out.contact_zl
+    out_w, out_sig, out_tip = out.wrench, out.signature, out.tip
     n_cab = cab.shape[0]
     K = s_c.shape[1]
     nmax = 3 * (n_el + K) + n_cab

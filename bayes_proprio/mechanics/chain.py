@@ -30,6 +30,7 @@ from .._typing import BoolArray, FloatArray
 from ..design import RobotDesign
 from ..errors import InputError
 from . import _kernel, external
+from ._batch_arrays import BatchLoads, BatchOutputs, JacobianCache, SolveSettings, WarmStarts
 from ._design_arrays import DISK_NORMAL as DISK_NORMAL
 from ._design_arrays import design_arrays
 from ._inputs import MAX_FORCE_N as MAX_FORCE_N
@@ -142,98 +143,49 @@ class ChainModel(ChainInputs, ChainShape):
         nc, ne, nj = self.n_cables, self.n_elements, self.n_joints
         K = F.shape[1]
         xw, sw = self._warm_x(warm, B, K)
-        out_q = np.zeros((B, ne, 3))
-        out_cab = np.zeros((B, nc, 4))
-        out_tsp = np.zeros((B, nc, nj))
-        out_pc = np.zeros((B, K, 4))
-        out_status = np.zeros((B, 5))
-        out_x = np.zeros((B, 3 * (ne + K) + nc))
-        out_ncall = np.zeros(B, np.int64)
-        out_body = np.zeros((B, K), np.int64)
-        out_zl = np.zeros((B, K))
-        out_w = np.zeros((B, 6))
-        out_sig = np.zeros(B, np.int64)
-        out_tip = np.zeros((B, 3))
+        out = BatchOutputs.zeros(B, ne, nc, nj, K)
         if tipw is None:
             tipw = self._no_wrench
         extra = self._opts[external.OPT_ACTIVE] > 0.5 or (tipw is not self._no_wrench and bool(np.any(tipw)))
         xl = np.zeros((ne + K, 3)) if extra else None
-        _kernel.solve_batch(
-            mode,
-            self._el,
-            ne,
-            nj,
-            self.design.tip_length,
-            self._ch_len,
-            self._cab,
-            self._mu,
-            self._comp,
-            self._xi,
-            self.design.material.E_A,
-            self.design.material.E_M,
-            self._bod,
-            self._opts,
-            T,
-            e,
-            F,
-            s,
-            on,
-            sd,
-            D,
-            tipw,
-            xl,
-            W,
-            xw,
-            sw,
-            self.tol,
-            self.max_iterations,
-            reuse_jacobian,
-            self._exit,
-            self._R_sb,
-            self._p_sb,
-            self._jf,
-            self._jlu,
-            self._jpiv,
-            self._jmeta if reuse_jacobian else np.zeros_like(self._jmeta),
-            out_q,
-            out_cab,
-            out_tsp,
-            out_pc,
-            out_status,
-            out_x,
-            out_ncall,
-            out_body,
-            out_zl,
-            out_w,
-            out_sig,
-            out_tip,
-            shift_warm,
+        jac = JacobianCache(
+            self._jf, self._jlu, self._jpiv, self._jmeta if reuse_jacobian else np.zeros_like(self._jmeta)
         )
+        _kernel.solve_batch(
+            self._arrays,
+            BatchLoads(T, e, F, s, on, sd, D, tipw),
+            WarmStarts(W, xw, sw),
+            jac,
+            out,
+            xl,
+            SolveSettings(mode, self.tol, self.max_iterations, reuse_jacobian, shift_warm),
+        )
+        out_cab, out_status = out.cables, out.status
         if mode == 1:
             # the complementarity solve leaves a slack cable at T ~ tol; report it as exactly slack
             out_cab[:, :, 0][out_cab[:, :, 0] < SLACK_TENSION_N] = 0.0
         return ChainBatch(
             model=self,
-            q=out_q,
+            q=out.q,
             tensions=out_cab[:, :, 0],
-            span_tensions=out_tsp,
+            span_tensions=out.span_tensions,
             cable_lengths=out_cab[:, :, 1],
             displacements=out_cab[:, :, 2],
             stretch=out_cab[:, :, 3],
-            wrench=out_w,
-            contact_points=out_pc[:, :, :3],
-            theta_c=out_pc[:, :, 3],
+            wrench=out.wrench,
+            contact_points=out.contact_points[:, :, :3],
+            theta_c=out.contact_points[:, :, 3],
             status=out_status[:, 0].astype(np.int64),
             iterations=out_status[:, 1].astype(np.int64),
             residual=out_status[:, 2],
             jacobian_evaluations=out_status[:, 3].astype(np.int64),
             bcm_in_range=out_status[:, 4] > 0.5,
-            call_unknowns=out_x,
-            call_layout=out_ncall,
-            contact_body=out_body,
-            contact_zl=out_zl,
-            layout_signature=out_sig,
-            tip=out_tip,
+            call_unknowns=out.unknowns,
+            call_layout=out.n_call,
+            contact_body=out.contact_body,
+            contact_zl=out.contact_zl,
+            layout_signature=out.signature,
+            tip=out.tip,
             inputs=dict(mode=mode, force=F, s_c=s, eta=e, in_contact=on, side=sd, displacements=D, tip_wrench=tipw),
         )
 
