@@ -329,3 +329,50 @@ def test_out_of_range_loads_get_their_own_error(model2, kwargs, error, match):
 def test_displacement_in_wrong_units_is_refused(model2):
     with pytest.raises(InputError, match="units"):
         model2.solve_displacement([25.0, 0.0])
+
+
+def test_compiled_kernel_takes_the_containers_fields_in_their_order():
+    """solve_batch splats its containers into the compiled kernel: a field out of order would
+    hand the kernel another array of the same shape class without an error."""
+    import inspect
+
+    from bayes_proprio.mechanics import _kernel
+    from bayes_proprio.mechanics._batch_arrays import (
+        BatchLoads,
+        BatchOutputs,
+        JacobianCache,
+        SolveSettings,
+        WarmStarts,
+    )
+    from bayes_proprio.mechanics._design_arrays import DesignArrays
+
+    # the kernel's names for the fields it renames
+    kernel_name = {
+        "DesignArrays": {"mu": "c_mu", "comp": "c_comp", "xi": "xi_table"},
+        "BatchLoads": {"tensions": "T_meas", "force": "Fc", "in_contact": "contact_on", "displacements": "disp_set"},
+        "WarmStarts": {"q": "q_warm", "x": "x_warm", "signature": "sig_warm"},
+        "JacobianCache": {"jacobian": "Jf", "lu": "LU", "pivots": "piv", "valid": "jmeta"},
+        "BatchOutputs": {
+            "q": "out_q",
+            "cables": "out_cab",
+            "span_tensions": "out_tsp",
+            "contact_points": "out_pc",
+            "status": "out_status",
+            "unknowns": "out_x",
+            "n_call": "out_ncall",
+            "contact_body": "out_body",
+            "contact_zl": "out_zl",
+            "wrench": "out_w",
+            "signature": "out_sig",
+            "tip": "out_tip",
+        },
+        "SolveSettings": {"max_iterations": "maxit"},
+    }
+    expected = []
+    for c in (DesignArrays, BatchLoads, WarmStarts, JacobianCache, BatchOutputs, None, SolveSettings):
+        if c is None:
+            expected.append("xl")
+            continue
+        expected += [kernel_name[c.__name__].get(f, f) for f in c._fields]
+    params = list(inspect.signature(_kernel._solve_batch_fields.py_func).parameters)
+    assert params == expected

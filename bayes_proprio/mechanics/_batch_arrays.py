@@ -115,18 +115,18 @@ class BatchOutputs(NamedTuple):
     def zeros(cls, B: int, n_el: int, n_cab: int, n_j: int, K: int) -> BatchOutputs:
         """Zeroed buffers for ``B`` entries."""
         return cls(
-            q=np.zeros((B, n_el, 3)),
-            cables=np.zeros((B, n_cab, 4)),
-            span_tensions=np.zeros((B, n_cab, n_j)),
-            contact_points=np.zeros((B, K, 4)),
-            status=np.zeros((B, 5)),
-            unknowns=np.zeros((B, 3 * (n_el + K) + n_cab)),
-            n_call=np.zeros(B, np.int64),
-            contact_body=np.zeros((B, K), np.int64),
-            contact_zl=np.zeros((B, K)),
-            wrench=np.zeros((B, 6)),
-            signature=np.zeros(B, np.int64),
-            tip=np.zeros((B, 3)),
+            np.zeros((B, n_el, 3)),
+            np.zeros((B, n_cab, 4)),
+            np.zeros((B, n_cab, n_j)),
+            np.zeros((B, K, 4)),
+            np.zeros((B, 5)),
+            np.zeros((B, 3 * (n_el + K) + n_cab)),
+            np.zeros(B, np.int64),
+            np.zeros((B, K), np.int64),
+            np.zeros((B, K)),
+            np.zeros((B, 6)),
+            np.zeros(B, np.int64),
+            np.zeros((B, 3)),
         )
 
 

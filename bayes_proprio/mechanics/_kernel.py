@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .._typing import FloatArray
+from .._typing import BoolArray, FloatArray, IntArray
 from ._batch_arrays import BatchLoads, BatchOutputs, JacobianCache, SolveSettings, WarmStarts
 from ._design_arrays import DesignArrays
 from ._layout import SPLIT_TOL, check_inputs, contact_radii, layout
@@ -42,7 +42,6 @@ __all__ = [
 ]
 
 
-@njit(cache=True)
 def solve_batch(
     design: DesignArrays,
     loads: BatchLoads,
@@ -88,19 +87,67 @@ def solve_batch(
     the tip wrench, the weights and (with the in-plane disk-normal convention) the removed
     disk-normal forces, all of which the base carries.
     """
-    mode, tol, maxit = settings.mode, settings.tol, settings.max_iterations
-    reuse_jacobian, shift_warm = settings.reuse_jacobian, settings.shift_warm
-    el, n_el, n_flex, tip_length = design.el, design.n_el, design.n_flex, design.tip_length
-    ch_len, cab, c_mu, c_comp, xi_table = design.ch_len, design.cab, design.mu, design.comp, design.xi
-    E_A, E_M, bod, opts = design.E_A, design.E_M, design.bod, design.opts
-    exit_dir, R_sb, p_sb = design.exit_dir, design.R_sb, design.p_sb
-    T_meas, eta, Fc, s_c, contact_on = loads.tensions, loads.eta, loads.force, loads.s_c, loads.in_contact
-    side, disp_set, tip_wrench = loads.side, loads.displacements, loads.tip_wrench
-    q_warm, x_warm, sig_warm = warm.q, warm.x, warm.signature
-    Jf, LU, piv, jmeta = jac.jacobian, jac.lu, jac.pivots, jac.valid
-    out_q, out_cab, out_tsp, out_pc, out_status = out.q, out.cables, out.span_tensions, out.contact_points, out.status
-    out_x, out_ncall, out_body, out_zl = out.unknowns, out.n_call, out.contact_body, out.contact_zl
-    out_w, out_sig, out_tip = out.wrench, out.signature, out.tip
+    # numba types a NamedTuple argument by its fingerprint, array by array, on every call, and a
+    # bare array by its fast path: the compiled kernel takes the containers' fields flat, in their
+    # order (tests/test_chain.py checks the order)
+    _solve_batch_fields(*design, *loads, *warm, *jac, *out, xl, *settings)
+
+
+@njit(cache=True)
+def _solve_batch_fields(
+    el: FloatArray,
+    ch_len: FloatArray,
+    cab: FloatArray,
+    c_mu: FloatArray,
+    c_comp: FloatArray,
+    exit_dir: FloatArray,
+    xi_table: FloatArray,
+    bod: FloatArray,
+    opts: FloatArray,
+    R_sb: FloatArray,
+    p_sb: FloatArray,
+    rest_path: FloatArray,
+    n_el: int,
+    n_flex: int,
+    tip_length: float,
+    E_A: float,
+    E_M: float,
+    T_meas: FloatArray,
+    eta: FloatArray,
+    Fc: FloatArray,
+    s_c: FloatArray,
+    contact_on: BoolArray,
+    side: FloatArray,
+    disp_set: FloatArray,
+    tip_wrench: FloatArray,
+    q_warm: FloatArray,
+    x_warm: FloatArray,
+    sig_warm: IntArray,
+    Jf: FloatArray,
+    LU: FloatArray,
+    piv: IntArray,
+    jmeta: IntArray,
+    out_q: FloatArray,
+    out_cab: FloatArray,
+    out_tsp: FloatArray,
+    out_pc: FloatArray,
+    out_status: FloatArray,
+    out_x: FloatArray,
+    out_ncall: IntArray,
+    out_body: IntArray,
+    out_zl: FloatArray,
+    out_w: FloatArray,
+    out_sig: IntArray,
+    out_tip: FloatArray,
+    xl: FloatArray | None,
+    mode: int,
+    tol: float,
+    maxit: int,
+    reuse_jacobian: bool,
+    shift_warm: bool,
+) -> None:
+    """:func:`solve_batch` on the fields of its containers (``DesignArrays``, ``BatchLoads``,
+    ``WarmStarts``, ``JacobianCache``, ``BatchOutputs``, ``xl``, ``SolveSettings``), in their order."""
     n_cab = cab.shape[0]
     K = s_c.shape[1]
     nmax = 3 * (n_el + K) + n_cab

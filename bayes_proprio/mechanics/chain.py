@@ -121,6 +121,7 @@ class ChainModel(ChainInputs, ChainShape):
         self._jlu = np.zeros((slots, nmax, nmax))
         self._jpiv = np.zeros((slots, nmax), np.int64)
         self._jmeta = np.zeros(slots, np.int64)
+        self._jac = JacobianCache(self._jf, self._jlu, self._jpiv, self._jmeta)
 
     # ------------------------------------------------------------------ solves
     def _run(
@@ -148,9 +149,7 @@ class ChainModel(ChainInputs, ChainShape):
             tipw = self._no_wrench
         extra = self._opts[external.OPT_ACTIVE] > 0.5 or (tipw is not self._no_wrench and bool(np.any(tipw)))
         xl = np.zeros((ne + K, 3)) if extra else None
-        jac = JacobianCache(
-            self._jf, self._jlu, self._jpiv, self._jmeta if reuse_jacobian else np.zeros_like(self._jmeta)
-        )
+        jac = self._jac if reuse_jacobian else self._jac._replace(valid=np.zeros_like(self._jmeta))
         _kernel.solve_batch(
             self._arrays,
             BatchLoads(T, e, F, s, on, sd, D, tipw),
