@@ -340,7 +340,7 @@ def bcm_error(
     linearization: BCMLinearization,
     this: gtsam.CustomFactor,
     values: gtsam.Values,
-    jacobians: list | None,
+    jacobians: list[np.ndarray] | None,
 ) -> np.ndarray:
     """Unwhitened error ``z - h(x)`` of the BCM factor; ``jacobians[0] = -H`` when asked.
 
@@ -357,7 +357,8 @@ def bcm_error(
         if H is None:
             raise RuntimeError("BCMLinearization.evaluate(x, jacobian=True) returned no Jacobian with h(x)")
         jacobians[0] = -H
-    return measurement - h
+    e: np.ndarray = measurement - h
+    return e
 
 
 def bcm_measurement_factor(

@@ -52,7 +52,7 @@ import numpy as np
 
 from ..errors import InputError, ShapeError
 from ..models.process import RegimeRandomWalk
-from ..models.regime import Regime
+from ..models.regime import CableRegime, Regime
 
 __all__ = ["random_walk_error", "random_walk_factor", "random_walk_variances", "regime_random_walk_factor"]
 
@@ -96,7 +96,9 @@ def random_walk_variances(
 
 
 @lru_cache(maxsize=1024)
-def _variances(process: RegimeRandomWalk, dt: float, cables: tuple, floor: float) -> tuple[float, ...]:
+def _variances(
+    process: RegimeRandomWalk, dt: float, cables: tuple[CableRegime, ...], floor: float
+) -> tuple[float, ...]:
     regime = Regime(cables)
     q = np.diag(process.Q(dt, regime)).astype(float).copy()
     pin = regime.pinned_eta()
@@ -108,7 +110,7 @@ def _variances(process: RegimeRandomWalk, dt: float, cables: tuple, floor: float
 
 
 def random_walk_error(
-    linked: np.ndarray, this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None
+    linked: np.ndarray, this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None
 ) -> np.ndarray:
     """Unwhitened error ``(x_{k+1} - x_k)[linked]``; Jacobians ``-S`` and ``S`` when asked.
 
@@ -121,7 +123,8 @@ def random_walk_error(
         S[np.arange(len(linked)), linked] = 1.0
         jacobians[0] = -S
         jacobians[1] = S
-    return (x1 - x0)[linked]
+    e: np.ndarray = (x1 - x0)[linked]
+    return e
 
 
 def random_walk_factor(

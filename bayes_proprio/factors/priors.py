@@ -54,6 +54,7 @@ from functools import partial
 
 import gtsam
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InputError, ShapeError
 from ..models.regime import Regime
@@ -86,16 +87,23 @@ def _selection(idx: np.ndarray, dim: int) -> np.ndarray:
 
 
 def masked_prior_error(
-    mean: np.ndarray, idx: np.ndarray, this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None
+    mean: np.ndarray,
+    idx: np.ndarray,
+    this: gtsam.CustomFactor,
+    values: gtsam.Values,
+    jacobians: list[np.ndarray] | None,
 ) -> np.ndarray:
     """Unwhitened error ``x[idx] - mean``; Jacobian ``S`` (the selection) when asked."""
     x = values.atVector(this.keys()[0])
     if jacobians is not None:
         jacobians[0] = _selection(idx, len(x))
-    return x[idx] - mean
+    e: np.ndarray = x[idx] - mean
+    return e
 
 
-def masked_prior_factor(key: int, idx, mean, cov, name: str = "prior") -> gtsam.CustomFactor:
+def masked_prior_factor(
+    key: int, idx: ArrayLike, mean: ArrayLike, cov: ArrayLike, name: str = "prior"
+) -> gtsam.CustomFactor:
     """Gaussian prior ``x[idx] ~ N(mean, cov)``.
 
     Parameters
@@ -230,7 +238,7 @@ def bounds_error(
     idx: np.ndarray,
     this: gtsam.CustomFactor,
     values: gtsam.Values,
-    jacobians: list | None,
+    jacobians: list[np.ndarray] | None,
 ) -> np.ndarray:
     """Hinge error ``min(x - l, 0) + max(x - u, 0)`` on ``x[idx]``; Jacobian 1 outside, 0 inside.
 

@@ -23,6 +23,7 @@ Proximal-integrated Force Sensing, Algorithm 1.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -94,7 +95,7 @@ class BaselineEstimator:
         self._nan_cov = np.full((self.layout.dim, self.layout.dim), np.nan)
         self._nan_cov.setflags(write=False)
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """What the estimator did, JSON-serialisable."""
         c = self.counters
         return {

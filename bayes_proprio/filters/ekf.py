@@ -21,7 +21,7 @@ from .safeguards import guard_positive_definite
 __all__ = ["GuardedEKF"]
 
 
-class GuardedEKF(ExtendedKalmanFilter):
+class GuardedEKF(ExtendedKalmanFilter):  # type: ignore[misc,unused-ignore]  # filterpy is untyped
     """filterpy's EKF (Joseph-form update) with symmetrisation and a positive-definiteness guard."""
 
     x: FloatArray  #: state mean (n,)

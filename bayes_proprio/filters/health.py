@@ -41,6 +41,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -88,7 +89,7 @@ class HealthOptions:
 class FaultCounters:
     """Faults seen by the estimator (numbers of samples, blocks, updates or events)."""
 
-    out_of_range: dict = field(default_factory=lambda: {s.value: 0 for s in Stream})
+    out_of_range: dict[str, int] = field(default_factory=lambda: {s.value: 0 for s in Stream})
     suspect_blocks: int = 0  #: F/T blocks left out of their update (jump test)
     bursts: int = 0  #: garbage bursts entered
     divergences: int = 0  #: divergences declared (failed or non-finite updates)
@@ -96,7 +97,7 @@ class FaultCounters:
     skipped_in_burst: int = 0  #: F/T blocks left out while in a burst or diverged
     mean_jump_chi2: float = float("nan")  #: mean jump statistic j^2 of the accepted blocks (3 on clean data)
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 

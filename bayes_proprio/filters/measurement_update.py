@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._typing import BoolArray, FloatArray, IntArray
 from ..mechanics.chain import ChainBatch, ChainModel, ChainSolution
 from ..models.consider import DesignConsider
 from ..models.contact import ContactDetector
@@ -56,7 +57,7 @@ class MeasurementUpdate:
     counters: Counters
     consider: DesignConsider | None
     _parameter_cov: np.ndarray
-    _G: np.ndarray | None  #: dz/dp for all blocks in contact (DesignConsider.measurement_jacobian)
+    _G: FloatArray | None  #: dz/dp for all blocks in contact (DesignConsider.measurement_jacobian)
     _warm: ChainBatch | None  #: the last update's batch (row i starts from its row i)
     _tip_warm: ChainBatch | None  #: the EKF's last batch of posterior sigma points
     _tip_transform: PosteriorTipTransform | None
@@ -74,7 +75,9 @@ class MeasurementUpdate:
         """Whether a contact is on (detected, and located by Algorithm 1)."""
         return self.contact.in_contact
 
-    def _consider_rows(self, x_prior, T, streams, keep, nominal) -> np.ndarray | None:
+    def _consider_rows(
+        self, x_prior: FloatArray, T: FloatArray, streams: list[str], keep: BoolArray, nominal: ChainSolution
+    ) -> FloatArray | None:
         """This update's rows of ``G = dz/dp`` in contact (None if it cannot be had); ``G`` for
         every block at the prior mean, computed at the contact's first update and refreshed every
         ``consider_every`` updates (it varies slowly)."""
@@ -90,9 +93,10 @@ class MeasurementUpdate:
             elif self._G is None:
                 return None  # a perturbed solve failed and this contact has no sensitivity yet
         rows = self.model.block_rows(streams)
-        return self._G[rows if keep.all() else rows[keep]]
+        G_rows: FloatArray = self._G[rows if keep.all() else rows[keep]]
+        return G_rows
 
-    def _solved_sigma_points(self, sig: np.ndarray, in_contact: bool) -> np.ndarray | None:
+    def _solved_sigma_points(self, sig: FloatArray, in_contact: bool) -> IntArray | None:
         """Rows of ``sig`` whose prediction needs a chain solve (the mean is row 0; None: all).
 
         Without contact the model does not look at the force or ``s_c`` (the process model
@@ -105,7 +109,9 @@ class MeasurementUpdate:
             return None
         return rows_that_move(sig, self.layout.eta)
 
-    def _noises(self, streams, n_ft, n_enc, batch, T):
+    def _noises(
+        self, streams: list[str], n_ft: int, n_enc: int, batch: ChainBatch, T: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
         """The update's noise ``R`` and the sensors' one the NIS monitor tests against."""
         # a slack cable's input is 0 whatever its sensor reads: its noise does not enter the model
         sens = self._sens if self._sens is None or T.all() else self._sens * (T > 0.0)
@@ -115,7 +121,7 @@ class MeasurementUpdate:
 
     def _tension_rows(
         self, batch: ChainBatch, first: int, nudged: ChainBatch | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[FloatArray, FloatArray]:
         """``dDelta/dT`` (n_cab, n_cab) [mm/N] and ``dp_tip/dT`` (3, n_cab) [mm/N] at the mean by
         forward differences of ``_dT``: ``batch`` row 0 is the mean, and the rows from ``first``
         on (or those of ``nudged``) the mean with each tension raised by ``_dT`` in turn.  A row
@@ -128,7 +134,12 @@ class MeasurementUpdate:
         tp[~(rows.converged[i] & batch.converged[0])] = np.nan
         return sens, tp.T / dT
 
-    def _measurement_update(self, z, T, streams, n_ft, n_enc, keep) -> tuple[bool, np.ndarray]:
+    def _measurement_update(
+        self, z: FloatArray, T: FloatArray, streams: list[str], n_ft: int, n_enc: int, keep: BoolArray
+    ) -> tuple[bool, FloatArray]:
+        """Update with the measured blocks ``z`` of ``streams`` (the rows ``keep`` of them) under the
+        model's input ``T`` (n_cab,) [N], ``n_ft`` F/T and ``n_enc`` encoder samples in the blocks;
+        returns whether it succeeded and the prior mean's tip position (3,) [mm]."""
         m = self.model
         on = self.in_contact
         nc = self.chain.n_cables

@@ -103,7 +103,7 @@ class NISMonitor:
                 q = self._ppf[dof] = float(stats.chi2.ppf(1.0 - self.alpha, dof))
             return q
         c = 2.0 / (9.0 * dof)
-        return dof * (1.0 - c + self._z * np.sqrt(c)) ** 3
+        return float(dof * (1.0 - c + self._z * np.sqrt(c)) ** 3)
 
     def bounds(self, dof: int, p: float = 0.95) -> tuple[float, float]:
         """Two-sided ``p`` bounds of a single update's NIS with ``dof`` degrees of freedom."""

@@ -44,9 +44,11 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator
+from typing import Any
 
 import numpy as np
 
+from .._typing import FloatArray
 from ..design import RobotDesign
 from ..errors import InputError
 from ..estimates import Estimate
@@ -144,7 +146,7 @@ class OnlineEstimator(MeasurementUpdate):
         self._behind = False
         self._last_disp: np.ndarray | None = None
         # the last encoder readings (STILL_WINDOW_S at a 1 kHz encoder): the force bias's stillness test
-        self._recent_disp: deque = deque(maxlen=max(int(STILL_WINDOW_S * 1000.0), 2))
+        self._recent_disp: deque[np.ndarray] = deque(maxlen=max(int(STILL_WINDOW_S * 1000.0), 2))
         self._warm: ChainBatch | None = None
         self._force_info: dict[int, np.ndarray] = {}  # the contact test's information per F/T count
         self._dT = 1e-3  # N, step of the tension sensitivity
@@ -171,7 +173,7 @@ class OnlineEstimator(MeasurementUpdate):
         # the estimate's sensitivity to the design's error, for the reported covariance (consider.py)
         self.consider = DesignConsider(self.chain, dim) if opt.consider_design else None
         self._parameter_cov = DesignConsider.parameter_covariance(self.model)
-        self._G: np.ndarray | None = None  # dz/dp for all blocks in contact (DesignConsider.measurement_jacobian)
+        self._G: FloatArray | None = None  # dz/dp for all blocks in contact (DesignConsider.measurement_jacobian)
         # the friction states' box only: s_c's bound at the tip is a physical stop where a tip
         # contact sits, and clipping its sigma points there keeps the estimate on it
         self._lower, self._upper = np.full(dim, -np.inf), np.full(dim, np.inf)
@@ -183,7 +185,7 @@ class OnlineEstimator(MeasurementUpdate):
         with 3 dof without contact; :class:`~bayes_proprio.models.contact.ContactDetector`)."""
         return self.contact.statistic
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """What the estimator did, JSON-serialisable: the counters and the cable offsets in use
         (nominal, applied [mm], and the calibration's standard deviations and blocks)."""
         cal = self.offset_calibration
@@ -403,13 +405,14 @@ class OnlineEstimator(MeasurementUpdate):
             two_contacts=self.two_contact.last if self.two_contact is not None and self.in_contact else None,
         )
 
-    def _decouple(self, w_raw: np.ndarray, tension: np.ndarray) -> np.ndarray:
+    def _decouple(self, w_raw: FloatArray, tension: FloatArray) -> FloatArray:
         """:func:`~bayes_proprio.models.decoupling.decouple` of a block mean with the design in
         use, ``W^M - (dW^in/dT) T - b`` (its checks are the block's: the samples' values were
         screened; a non-finite mean goes to ``decouple``, which says so)."""
         if not np.isfinite(w_raw).all():
             return decouple(self.design, w_raw, tension, self.bias)
-        return w_raw - cable_jacobian(self.design) @ tension - self.bias
+        wc: FloatArray = w_raw - cable_jacobian(self.design) @ tension - self.bias
+        return wc
 
     def _two_contact_detector(self, design: RobotDesign) -> TwoContactDetector | None:
         """The two-contact detector on a chain of its own (its Jacobian cache apart from the filter's)."""
@@ -468,7 +471,7 @@ class OnlineEstimator(MeasurementUpdate):
         self._tip_warm = None
         self.nis_monitor.reset()
 
-    def _onset(self, t: float, T, w_raw, tension: np.ndarray, disp) -> np.ndarray:
+    def _onset(self, t: float, T: FloatArray, w_raw: FloatArray, tension: FloatArray, disp: FloatArray) -> FloatArray:
         """Start a contact at ``t`` [s] (re-initialised from Algorithm 1); returns the block's
         wrench decoupled with the measured ``tension`` (n_cab,) [N] and the design in use from now on."""
         cal = self.offset_calibration

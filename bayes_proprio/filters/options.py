@@ -31,8 +31,8 @@ TIP_COVARIANCE_METHODS = ("unscented", "linearised")
 class Counters:
     """What the estimator saw: samples per stream, skipped (flagged) ones, updates, rejections."""
 
-    samples: dict = field(default_factory=lambda: {s.value: 0 for s in Stream})
-    skipped: dict = field(default_factory=lambda: {s.value: 0 for s in Stream})
+    samples: dict[str, int] = field(default_factory=lambda: {s.value: 0 for s in Stream})
+    skipped: dict[str, int] = field(default_factory=lambda: {s.value: 0 for s in Stream})
     updates: int = 0
     rejected: int = 0
     onsets: int = 0

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._typing import FloatArray
+
 __all__ = ["guard_positive_definite", "guarded_cholesky", "symmetrize"]
 
 
-def symmetrize(P: np.ndarray) -> np.ndarray:
+def symmetrize(P: FloatArray) -> FloatArray:
     """The symmetric part of ``P``."""
     return 0.5 * (P + P.T)
 

@@ -54,11 +54,12 @@ from filterpy.kalman import MerweScaledSigmaPoints
 
 from .._typing import FloatArray
 from ..errors import InputError
-from ..mechanics.chain import ChainBatch, ChainSolution
+from ..mechanics.chain import ChainBatch, ChainModel, ChainSolution
 from .ukf import merwe_sigma_points, rows_that_move
 
 if TYPE_CHECKING:
     from ..models.measurement import MeasurementModel
+    from ..models.state import StateLayout
 
 __all__ = [
     "PosteriorTipTransform",
@@ -69,13 +70,13 @@ __all__ = [
 
 
 def unscented_tip_covariance(
-    sigmas: np.ndarray,
-    tips: np.ndarray,
-    Wm: np.ndarray,
-    Wc: np.ndarray,
-    P_prior: np.ndarray | None = None,
-    P_post: np.ndarray | None = None,
-) -> np.ndarray:
+    sigmas: FloatArray,
+    tips: FloatArray,
+    Wm: FloatArray,
+    Wc: FloatArray,
+    P_prior: FloatArray | None = None,
+    P_post: FloatArray | None = None,
+) -> FloatArray:
     """Posterior tip covariance (3, 3) [mm^2] from sigma points (N, n) and their tips (N, 3).
 
     With ``P_prior`` and ``P_post`` the points are the update's prior ones and the tip is
@@ -133,9 +134,9 @@ class PosteriorTipTransform:
     def tip_covariance(
         self,
         model: MeasurementModel,
-        x: np.ndarray,
-        P: np.ndarray,
-        tensions: np.ndarray,
+        x: FloatArray,
+        P: FloatArray,
+        tensions: FloatArray,
         in_contact: bool,
         warm: ChainBatch | ChainSolution | None = None,
         skip_inert: bool = True,
@@ -161,20 +162,27 @@ class PosteriorTipTransform:
         else:
             tips = np.repeat(tp[:1], len(sig), axis=0)
             tips[rows] = tp
-        return np.asarray(unscented_tip_covariance(sig, tips, self.Wm, self.Wc), dtype=np.float64), batch
+        return unscented_tip_covariance(sig, tips, self.Wm, self.Wc), batch
 
 
-def linearised_tip_covariance(tips: np.ndarray, steps: np.ndarray, P_post: np.ndarray) -> np.ndarray:
+def linearised_tip_covariance(tips: FloatArray, steps: FloatArray, P_post: FloatArray) -> FloatArray:
     """``J P J^T`` (3, 3) [mm^2] with ``J`` from forward differences: ``tips`` (n + 1, 3) of the
     state and of each of its ``n`` components moved by ``steps`` (n,)."""
-    J = (tips[1:] - tips[0]).T / steps
-    C = J @ P_post @ J.T
+    J: FloatArray = (tips[1:] - tips[0]).T / steps
+    C: FloatArray = J @ P_post @ J.T
     return 0.5 * (C + C.T)
 
 
 def tension_tip_sensitivity(
-    chain, layout, x: np.ndarray, tensions: np.ndarray, in_contact: bool, side: float, warm=None, step: float = 1e-3
-) -> np.ndarray:
+    chain: ChainModel,
+    layout: StateLayout,
+    x: FloatArray,
+    tensions: FloatArray,
+    in_contact: bool,
+    side: float,
+    warm: ChainBatch | ChainSolution | None = None,
+    step: float = 1e-3,
+) -> FloatArray:
     """``dp_tip / dT`` (3, n_cab) [mm/N] at the state ``x`` by forward differences of ``step`` [N]
     (one batch of ``n_cab + 1`` chain solves; NaN where a solve fails)."""
     nc = chain.n_cables
@@ -183,4 +191,5 @@ def tension_tip_sensitivity(
     b = chain.solve_force_batch(T, X[:, layout.force], X[:, layout.s_c], X[:, layout.eta], in_contact, side, warm)
     tp = b.tip_positions()
     tp[~b.converged] = np.nan
-    return (tp[1:] - tp[0]).T / step
+    S: FloatArray = (tp[1:] - tp[0]).T / step
+    return S

@@ -27,14 +27,14 @@ from collections.abc import Callable
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from .._typing import FloatArray
+from .._typing import FloatArray, IntArray
 from . import _core
 from .safeguards import guarded_cholesky
 
 __all__ = ["BatchedUKF", "extrapolate_beyond_bounds", "merwe_sigma_points", "rows_that_move"]
 
 
-class BatchedUKF(UnscentedKalmanFilter):
+class BatchedUKF(UnscentedKalmanFilter):  # type: ignore[misc,unused-ignore]  # filterpy is untyped
     """filterpy's UKF with a batched measurement function.
 
     Parameters
@@ -77,7 +77,7 @@ class BatchedUKF(UnscentedKalmanFilter):
         so ``P`` is factorised once per update (tests/test_filters.py checks it against filterpy).
         """
         if self.pd_floor is None:
-            return self.points_fn.sigma_points(self.x, self.P)
+            return np.asarray(self.points_fn.sigma_points(self.x, self.P), dtype=np.float64)
         self.P, sig, hit = merwe_sigma_points(self.x, self.P, self._spread, self.pd_floor)
         self.pd_guard_hits += int(hit)
         return sig
@@ -154,7 +154,7 @@ def merwe_sigma_points(
     return Pg, np.concatenate([x[None], x + U, x - U]), hit
 
 
-def rows_that_move(sigmas: np.ndarray, columns: slice | np.ndarray) -> np.ndarray | None:
+def rows_that_move(sigmas: FloatArray, columns: slice | IntArray) -> IntArray | None:
     """Rows of the sigma points ``sigmas`` (N, n) that differ from the mean (row 0, always kept)
     in ``columns``: the points a model that looks only at those states must evaluate (the others
     predict what the mean does).  None: every row."""

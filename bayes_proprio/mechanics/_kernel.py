@@ -90,7 +90,8 @@ def solve_batch(
     # numba types a NamedTuple argument by its fingerprint, array by array, on every call, and a
     # bare array by its fast path: the compiled kernel takes the containers' fields flat, in their
     # order (tests/test_chain.py checks the order)
-    _solve_batch_fields(*design, *loads, *warm, *jac, *out, xl, *settings)
+    fields = (*design, *loads, *warm, *jac, *out, xl, *settings)
+    _solve_batch_fields(*fields)
 
 
 @njit(cache=True)

@@ -161,7 +161,8 @@ def slide_starts(previous: Regime | None, regime: Regime) -> np.ndarray:
     now = regime.code()
     if previous is None:
         return np.zeros(len(now), bool)
-    return regime.sliding & (previous.code() != now)
+    starts: np.ndarray = regime.sliding & (previous.code() != now)
+    return starts
 
 
 @dataclass
@@ -182,7 +183,12 @@ class GraphPlan:
 
 
 def propagate_guess(
-    x_prev: np.ndarray, regime: Regime, dt: float, in_contact: bool, onset_values, process: RegimeRandomWalk
+    x_prev: np.ndarray,
+    regime: Regime,
+    dt: float,
+    in_contact: bool,
+    onset_values: tuple[np.ndarray, float] | None,
+    process: RegimeRandomWalk,
 ) -> np.ndarray:
     """The filter's prediction of the mean (:meth:`~bayes_proprio.models.process.RegimeRandomWalk.predict_mean`),
     with a contact's onset values ``(force (3,), s_c)`` from Algorithm 1 if given."""

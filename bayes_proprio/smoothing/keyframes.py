@@ -34,11 +34,14 @@ online).
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from .._typing import BoolArray, FloatArray, IntArray
 from ..design import RobotDesign
 from ..errors import InputError, ShapeError
 from ..models.blocks import block_means
@@ -48,6 +51,12 @@ from ..models.measurement import MeasurementModel
 from ..models.regime import Regime, RegimeDetector, model_tensions
 from ..models.regime_replay import replay_regimes
 from ..samples import UNUSABLE_FLAGS, Sample, SampleFlag, Stream
+
+if TYPE_CHECKING:
+    from ..session import Session
+
+#: What the smoother reads: a session, a session file, or samples in any order.
+SessionSource: TypeAlias = "Session | str | os.PathLike[str] | Iterable[Sample]"
 
 __all__ = ["Keyframes", "StreamArrays", "build_keyframes", "keyframe_noise", "stream_arrays"]
 
@@ -71,7 +80,7 @@ class StreamArrays:
         return int(self.t.shape[0])
 
 
-def _clean(stream: Stream, t, values, flags, width: int) -> StreamArrays:
+def _clean(stream: Stream, t: ArrayLike, values: ArrayLike, flags: ArrayLike | None, width: int) -> StreamArrays:
     t = np.asarray(t, dtype=float).ravel()
     v = np.asarray(values, dtype=float).reshape(len(t), -1) if len(t) else np.zeros((0, width))
     if v.shape[1] != width:
@@ -83,7 +92,7 @@ def _clean(stream: Stream, t, values, flags, width: int) -> StreamArrays:
     return StreamArrays(t[order], v[order], int(bad.sum()))
 
 
-def stream_arrays(source, n_cables: int) -> dict[Stream, StreamArrays]:
+def stream_arrays(source: SessionSource, n_cables: int) -> dict[Stream, StreamArrays]:
     """The wrench, tension and displacement streams of ``source`` as sorted arrays.
 
     Parameters
@@ -114,7 +123,7 @@ def stream_arrays(source, n_cables: int) -> dict[Stream, StreamArrays]:
             for s, w in widths.items()
         }
     elif isinstance(source, Iterable):
-        cols: dict[Stream, tuple[list, list, list]] = {s: ([], [], []) for s in widths}
+        cols: dict[Stream, tuple[list[float], list[np.ndarray], list[int]]] = {s: ([], [], []) for s in widths}
         for smp in source:
             if not isinstance(smp, Sample):
                 raise InputError(f"expected Sample objects, got {type(smp).__name__}")
@@ -176,7 +185,7 @@ class Keyframes:
     in_contact: np.ndarray
     regimes: list[Regime]
     segments: list[tuple[float, float]]
-    counters: dict = field(default_factory=dict)
+    counters: dict[str, Any] = field(default_factory=dict)
     rate_hz: float = 100.0
     slack_tension_n: float = 0.05
 
@@ -187,7 +196,8 @@ class Keyframes:
     def onset(self) -> np.ndarray:
         """(K,) bool: first keyframe of each contact segment."""
         on = self.in_contact
-        return on & ~np.concatenate([[False], on[:-1]])
+        first: BoolArray = on & ~np.concatenate([[False], on[:-1]])
+        return first
 
     @property
     def model_tensions(self) -> np.ndarray:
@@ -232,7 +242,7 @@ def build_keyframes(
     K = max(int(np.ceil((t_end - t0) / dt + 1e-9)), 1)
     edges = t0 + dt * np.arange(K + 1)
 
-    def block(t: np.ndarray) -> np.ndarray:
+    def block(t: FloatArray) -> IntArray:
         return np.clip(np.floor((t - t0) / dt + 1e-12).astype(np.int64), 0, K - 1)
 
     # tensions: block means, the last one held in empty blocks
@@ -289,7 +299,7 @@ def _regimes(det: RegimeDetector, T: StreamArrays, E: StreamArrays, tk: np.ndarr
 
 def keyframe_noise(
     model: MeasurementModel,
-    streams,
+    streams: Sequence[str] | None,
     n_ft: int,
     n_encoder: int,
     n_tension: int,
@@ -324,4 +334,5 @@ def keyframe_noise(
     if nT == 1:
         return R
     Gs = model.tension_gain(streams, displacement_per_tension)
-    return R - (1.0 - 1.0 / nT) * model.noise_model.tension_std**2 * (Gs @ Gs.T)
+    Rb: np.ndarray = R - (1.0 - 1.0 / nT) * model.noise_model.tension_std**2 * (Gs @ Gs.T)
+    return Rb

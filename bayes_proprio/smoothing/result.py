@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .._typing import FloatArray
 from ..errors import BayesProprioError, InputError
 from ..estimates import Estimate
 from ..models.regime import Regime
@@ -73,8 +74,8 @@ class SmootherResult:
     method: str
     status: str = "ok"
     converged: bool = True
-    diagnostics: dict = field(default_factory=dict)
-    settings: dict = field(default_factory=dict)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
     at_tip: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
 
     def __len__(self) -> int:
@@ -83,7 +84,8 @@ class SmootherResult:
     @property
     def std(self) -> np.ndarray:
         """(K, dim) marginal standard deviations."""
-        return np.sqrt(np.maximum(np.diagonal(self.cov, axis1=1, axis2=2), 0.0))
+        sd: FloatArray = np.sqrt(np.maximum(np.diagonal(self.cov, axis1=1, axis2=2), 0.0))
+        return sd
 
     def bounds95(self) -> tuple[np.ndarray, np.ndarray]:
         """Marginal 95% intervals (K, dim): mean -/+ 1.96 std, clipped to the state bounds."""

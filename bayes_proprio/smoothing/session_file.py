@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
 
 from ..design import RobotDesign, loads_design
 from ..mechanics.chain import ChainModel
@@ -19,9 +23,9 @@ def smooth_session(
     design: RobotDesign | None = None,
     overwrite: bool = False,
     write: bool = True,
-    tare_reference=None,
-    bias=None,
-    **settings,
+    tare_reference: Sequence[float] | np.ndarray | str | None = None,
+    bias: Sequence[float] | np.ndarray | None = None,
+    **settings: Any,
 ) -> SmootherResult:
     """Smooth a session file and write the estimates back into it.
 

@@ -39,13 +39,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict
+from typing import Any
 
 import gtsam
 import numpy as np
 
 from ..design import RobotDesign
 from ..errors import InputError
-from ..factors import linearization_counts
+from ..factors import BCMLinearization, linearization_counts
 from ..mechanics.chain import ChainModel
 from ..models.baseline import Algorithm1
 from ..models.contact import ContactRule
@@ -57,7 +58,7 @@ from ..models.regime import RegimeDetector
 from .backends import METHODS, BackEndSettings, SessionGraph, batch_fixed_lag, full_batch, isam2
 from .consider import design_consider
 from .graph import GraphPlan, PriorSettings, plan_graph
-from .keyframes import Keyframes, build_keyframes, stream_arrays
+from .keyframes import Keyframes, SessionSource, build_keyframes, stream_arrays
 from .offline_offsets import calibrate_offsets, calibrated_bias
 from .result import SmootherError, SmootherResult, floor_s_c_std, place_tip_contacts, tip_contact_segments
 from .run_report import run_diagnostics, run_status
@@ -163,7 +164,7 @@ class SessionSmoother:
         use_torques: bool = True,
         side: float = -1.0,
         noise: NoiseModel | None = None,
-        process: dict | None = None,
+        process: dict[str, Any] | None = None,
         bias: np.ndarray | None = None,
         contact: ContactRule | None = None,
         backdate_contacts: bool = True,
@@ -241,7 +242,7 @@ class SessionSmoother:
             raise InputError(f"model_scale = {model_scale!r} must be a positive factor")
 
     # ------------------------------------------------------------------ settings
-    def settings(self) -> dict:
+    def settings(self) -> dict[str, Any]:
         """The settings as a JSON-serialisable dict (stored with the estimates)."""
         return {
             "rate_hz": self.rate_hz,
@@ -272,7 +273,7 @@ class SessionSmoother:
         }
 
     # ------------------------------------------------------------------ stages
-    def keyframes(self, source) -> Keyframes:
+    def keyframes(self, source: SessionSource) -> Keyframes:
         """Keyframes of ``source`` (a Session, a session file path or an iterable of Sample).
 
         With ``self_calibrate_offsets`` the cable offsets are first calibrated from every
@@ -283,7 +284,7 @@ class SessionSmoother:
         streams = stream_arrays(source, self.design.n_cables)
         self._use_design(self.nominal_design)
 
-        def build(bias):
+        def build(bias: np.ndarray | None) -> Keyframes:
             detector = RegimeDetector(self.design.n_cables, friction=self.friction)
             return build_keyframes(
                 streams,
@@ -320,7 +321,7 @@ class SessionSmoother:
             offset_std=offset_std,
         )
 
-    def plan(self, source) -> GraphPlan:
+    def plan(self, source: SessionSource | Keyframes) -> GraphPlan:
         """The front end's plan of ``source`` (or of given :class:`Keyframes`)."""
         kf = source if isinstance(source, Keyframes) else self.keyframes(source)
         if len(kf) == 0:
@@ -359,13 +360,15 @@ class SessionSmoother:
         reuse = self.relinearize_threshold if method == "batch-fixed-lag" else None
         return SessionGraph(plan, self.model, self.process, self.priors, reuse)
 
-    def build_graph(self, plan: GraphPlan) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list]:
+    def build_graph(
+        self, plan: GraphPlan
+    ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[BCMLinearization | None]]:
         """The whole session's graph, the front end's initial values and the measurement caches."""
         sg = self.session_graph(plan)
         graph, values = sg.whole()
         return graph, values, sg.linearizations
 
-    def run(self, source, method: str | None = None) -> SmootherResult:
+    def run(self, source: SessionSource | Keyframes | GraphPlan, method: str | None = None) -> SmootherResult:
         """Smooth a session.
 
         Parameters

@@ -111,7 +111,8 @@ def _sqrt_psd(P: np.ndarray) -> np.ndarray:
         return np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
         w, V = np.linalg.eigh(P)
-        return V * np.sqrt(np.maximum(w, 0.0))[:, None, :]
+        L: np.ndarray = V * np.sqrt(np.maximum(w, 0.0))[:, None, :]
+        return L
 
 
 def _first_order(
@@ -122,7 +123,7 @@ def _first_order(
     PT: np.ndarray | None = None,
     tension_step: float = 1.0,
     tension_cov: np.ndarray | None = None,
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nodes at ``mean`` and their (co)variances to first order.
 
     ``P`` (K, n+1, Pn, 3): shapes at the states ``X`` (K, n+1, n) = ``x_0`` and ``x_0 + h_i e_i``;
