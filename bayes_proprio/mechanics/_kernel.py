@@ -1,14 +1,12 @@
 """Compiled kernel of the chain solve (private; the API is :mod:`bayes_proprio.mechanics.chain`).
 
-Unknowns per beam element ``j`` are ``(y_j, theta_j, zeta_j)`` (BCM normalised tip pose); in
-displacement-constraint mode the cable tensions follow.  The residual stacks the BCM equations
-of every element under the loads of its distal free body (:mod:`.loads`), which depend on the
-whole shape through the cable geometry (:mod:`.cable`), the capstan tensions (:mod:`.capstan`)
-and the contact lever; in displacement mode a Fischer-Burmeister function per cable enforces
-``T >= 0``, ``gap >= 0``, ``T * gap = 0`` (taut or slack, BC4), smoothed by ``FB_EPS`` so that
-Newton's method also converges at the corner ``T = gap = 0`` (a cable just taut at zero load).
-A damped chord-Newton method with a forward-difference Jacobian solves it; the Jacobian is
-refreshed only when convergence slows and can be carried across the entries of a batch.
+:func:`solve_batch` solves a batch of chain states (force or displacement mode, up to K
+contacts each): per entry it lays out the call's elements (:mod:`._layout`: the design's
+elements split at the contacts), picks the initial guess (a warm start of the same layout, or
+the design-layout guess), solves the residual (:mod:`._residual`) by damped chord-Newton
+(:mod:`._newton`, its Jacobian carried from entry to entry) and writes the outputs: the
+design-layout shape, the cables, the contact points, the tip frame and the wrench on the F/T
+sensor.  The pieces' public names are importable from here too.
 """
 
 from __future__ import annotations
@@ -19,790 +17,47 @@ import numpy as np
 from numba import njit
 
 from .._typing import BoolArray, FloatArray, IntArray
-from .bcm import Y_VALID, bcm_residual
-from .cable import compliance, span_geometry_cs
-from .capstan import capstan_factor
-from .external import extra_loads, has_extra_loads
+from ._batch_arrays import BatchLoads, BatchOutputs, JacobianCache, SolveSettings, WarmStarts
+from ._design_arrays import DesignArrays
+from ._layout import SPLIT_TOL, check_inputs, contact_radii, layout
+from ._newton import CONVERGED, LINE_SEARCH, MAX_ITER, NOT_FINITE, bcm_range_ok, solve_one
+from ._residual import FB_EPS, residual
+from .external import has_extra_loads
 from .kinematics import compose
-from .loads import contact_offset, moment_y
-from .material import modulus
 
-# status codes (mirrored by chain.SolveStatus)
-CONVERGED = 0
-MAX_ITER = 1
-NOT_FINITE = 2
-LINE_SEARCH = 3
-
-SPLIT_TOL = 1e-6  # mm: a contact closer than this to a node attaches to the node
-FB_EPS = 1e-6  # mm: smoothing of the Fischer-Burmeister function (k T * gap = FB_EPS^2 at the solution)
-
-
-@njit(cache=True)
-def layout(
-    el: FloatArray,
-    n_el: int,
-    n_flex: int,
-    tip_length: float,
-    con: BoolArray,
-    s_c: FloatArray,
-    cl: FloatArray,
-    fidx: IntArray,
-    body: IntArray,
-    zl: FloatArray,
-) -> int:
-    """Element layout of one call: the design elements, split at every contact inside them.
-
-    ``el`` rows: L, pre, I, A, flex, s0 (design).  ``con`` (K,) and ``s_c`` (K,) say which
-    contacts act and where [mm].  Fills ``cl`` rows (L, pre, I, A, flex, src, part; part 0 for an
-    unsplit element, 1, 2, ... for the pieces of a split one), ``fidx`` (first, last call element
-    of each flexure), and per contact ``body`` (0 = base channel, k = tip of call element k-1;
-    -1 = no contact) and ``zl``, its distance from that body's origin along the backbone [mm].
-    Returns the number of call elements.
-    """
-    K = s_c.shape[0]
-    cuts = np.empty(K + 1)
-    ncall = 0
-    for j in range(n_el):
-        L, s0 = el[j, 0], el[j, 5]
-        m = 0
-        for k in range(K):
-            if con[k] and (s_c[k] > s0 + SPLIT_TOL) and (s_c[k] < s0 + L - SPLIT_TOL):
-                # insertion into the sorted cut list
-                c = s_c[k] - s0
-                i = m
-                while i > 0 and cuts[i - 1] > c:
-                    cuts[i] = cuts[i - 1]
-                    i -= 1
-                cuts[i] = c
-                m += 1
-        prev = 0.0
-        piece = 0
-        for i in range(m + 1):
-            end = cuts[i] if i < m else L
-            if i < m and end - prev <= SPLIT_TOL:
-                continue  # two contacts at the same place
-            cl[ncall, 0] = end - prev
-            cl[ncall, 1] = el[j, 1] if piece == 0 else 0.0
-            cl[ncall, 2] = el[j, 2]
-            cl[ncall, 3] = el[j, 3]
-            cl[ncall, 4] = el[j, 4]
-            cl[ncall, 5] = j
-            cl[ncall, 6] = 0 if m == 0 else piece + 1
-            ncall += 1
-            piece += 1
-            prev = end
-    for f in range(n_flex):
-        fidx[f, 0] = -1
-    for j in range(ncall):
-        f = int(cl[j, 4])
-        if fidx[f, 0] < 0:
-            fidx[f, 0] = j
-        fidx[f, 1] = j
-    for k in range(K):
-        body[k] = -1
-        zl[k] = 0.0
-        if not con[k]:
-            continue
-        s_body = 0.0
-        for b in range(ncall + 1):
-            ext = cl[b, 1] if b < ncall else tip_length
-            if s_c[k] <= s_body + ext + SPLIT_TOL:
-                body[k] = b
-                zl[k] = min(max(s_c[k] - s_body, 0.0), ext)
-                break
-            if b < ncall:
-                s_body = s_body + cl[b, 1] + cl[b, 0]
-        if body[k] < 0:
-            body[k] = ncall
-            zl[k] = tip_length
-    return ncall
+__all__ = [
+    "CONVERGED",
+    "FB_EPS",
+    "LINE_SEARCH",
+    "MAX_ITER",
+    "NOT_FINITE",
+    "SPLIT_TOL",
+    "bcm_range_ok",
+    "check_inputs",
+    "contact_radii",
+    "layout",
+    "residual",
+    "solve_batch",
+    "solve_one",
+]
 
 
-@njit(cache=True)
-def contact_radii(bod: FloatArray, s_c: FloatArray, con: BoolArray, crad: FloatArray) -> None:
-    """Contact radius [mm] of each contact: that of the joint whose channel or flexure holds
-    ``s_c`` (``bod[c, 0]`` the joint's start [mm], ``bod[c, 1]`` its radius; the last row is the
-    tip channel)."""
-    n = bod.shape[0]
-    for k in range(s_c.shape[0]):
-        c = 0
-        if con[k]:
-            while c + 1 < n and bod[c + 1, 0] <= s_c[k] - SPLIT_TOL:
-                c += 1
-        crad[k] = bod[c, 1]
-
-
-@njit(cache=True)
-def residual(
-    x: FloatArray,
-    mode: int,
-    ncall: int,
-    cl: FloatArray,
-    fidx: IntArray,
-    n_flex: int,
-    ch_len: FloatArray,
-    cab: FloatArray,
-    c_mu: FloatArray,
-    c_comp: FloatArray,
-    xi_table: FloatArray,
-    E_A: float,
-    E_M: float,
-    T_meas: FloatArray,
-    eta: FloatArray,
-    Fc: FloatArray,
-    body: IntArray,
-    zl: FloatArray,
-    crad: FloatArray,
-    side: FloatArray,
-    disp_set: FloatArray,
-    opts: FloatArray,
-    bod: FloatArray,
-    tipw: FloatArray,
-    extra: bool,
-    res: FloatArray,
-    kin: FloatArray,
-    span: FloatArray,
-    tch: FloatArray,
-    tsp: FloatArray,
-    pc: FloatArray,
-    cab_out: FloatArray,
-    eload: FloatArray,
-    xl: FloatArray | None,
-    ext_out: FloatArray,
-) -> None:
-    """Evaluate the residual into ``res``; fill the work/output arrays as a side effect.
-
-    Contacts: ``Fc`` (K, 3) [N], ``body`` (K,), ``zl`` (K,), ``side`` (K,), from :func:`layout`.
-    ``kin`` rows (ncall): base x, z, phi, tip x, z, phi.  ``span`` (n_cab, n_flex, 7): phi_a,
-    phi_b, length, ex, ez, Bx, Bz.  ``tch`` channel tensions (n_cab, n_flex + 1), ``tsp`` span
-    tensions (n_cab, n_flex).  ``pc`` (K, 4): contact x, y, z [mm], theta_c.  ``cab_out`` (n_cab, 4):
-    input tension, path length, predicted displacement, stretch.  ``eload`` (ncall, 3): tip
-    load F_r, F_z [N], M_y [N*mm] in the element's base frame.  ``crad`` (K,): contact radius
-    of each contact [mm].  ``opts``, ``bod`` and ``tipw`` (6,) feed :func:`~.external.extra_loads` (gravity,
-    the tip wrench, the disk-normal convention), called when ``extra``; ``xl`` (ncall, 3) and
-    ``ext_out`` (6,) are its outputs; with ``xl = None`` no extra load is evaluated.
-    """
-    n_cab = cab.shape[0]
-    # ---- kinematics (M9); kin[:, 6:10] caches cos/sin of the base and tip angles
-    ox, oz, ph = 0.0, 0.0, 0.0
-    c, sn = 1.0, 0.0
-    for j in range(ncall):
-        L = cl[j, 0]
-        pre = cl[j, 1]
-        bx, bz = ox + sn * pre, oz + c * pre
-        r, zz = x[3 * j] * L, L * (1.0 + x[3 * j + 2])
-        tx, tz = bx + c * r + sn * zz, bz - sn * r + c * zz
-        kin[j, 0], kin[j, 1], kin[j, 2] = bx, bz, ph
-        kin[j, 6], kin[j, 7] = c, sn
-        ph = ph + x[3 * j + 1]
-        c, sn = math.cos(ph), math.sin(ph)
-        kin[j, 3], kin[j, 4], kin[j, 5] = tx, tz, ph
-        kin[j, 8], kin[j, 9] = c, sn
-        ox, oz = tx, tz
-    # ---- contact points (M10)
-    for k in range(body.shape[0]):
-        if body[k] >= 0:
-            if body[k] == 0:
-                box, boz, bph = 0.0, 0.0, 0.0
-            else:
-                box, boz, bph = kin[body[k] - 1, 3], kin[body[k] - 1, 4], kin[body[k] - 1, 5]
-            offx, offy, thc = contact_offset(bph, Fc[k, 0], Fc[k, 1], Fc[k, 2], crad[k], side[k])
-            px, pz, _ = compose(box, boz, bph, offx, zl[k], 0.0)
-            pc[k, 0], pc[k, 1], pc[k, 2], pc[k, 3] = px, offy, pz, thc
-    # ---- cables: geometry (M3_1-M5), capstan tensions (M2, M3, M6), length and stretch (B3)
-    for a in range(n_cab):
-        d, EA, Los, nend = cab[a, 0], cab[a, 1], cab[a, 2], int(cab[a, 3])
-        if mode == 1:
-            T0 = x[3 * ncall + a]
-        else:
-            T0 = max(T_meas[a], 0.0)
-        t = T0 * capstan_factor(eta[a], cab[a, 4], cab[a, 5])
-        stretch_sum = T0 * Los
-        path = 0.0
-        rest = 0.0
-        for f in range(nend):
-            tch[a, f] = t
-            j0, j1 = fidx[f, 0], fidx[f, 1]
-            pa, pb, ln, ex, ez, Bx, Bz = span_geometry_cs(
-                d,
-                kin[j0, 0],
-                kin[j0, 1],
-                kin[j0, 6],
-                kin[j0, 7],
-                kin[j1, 3],
-                kin[j1, 4],
-                kin[j1, 8],
-                kin[j1, 9],
-                kin[j1, 5] - kin[j0, 2],
-            )
-            span[a, f, 0], span[a, f, 1], span[a, f, 2] = pa, pb, ln
-            span[a, f, 3], span[a, f, 4], span[a, f, 5], span[a, f, 6] = ex, ez, Bx, Bz
-            t = t * capstan_factor(eta[a], c_mu[a, f], pa)
-            tsp[a, f] = t
-            stretch_sum += tch[a, f] * ch_len[f] + t * ln
-            path += ch_len[f] + ln
-            for j in range(j0, j1 + 1):
-                rest += cl[j, 0]
-            rest += ch_len[f]
-            t = t * capstan_factor(eta[a], c_mu[a, f + 1], pb)
-        tch[a, nend] = t
-        stretch = stretch_sum / EA
-        disp = rest - path + stretch + compliance(c_comp[a], int(cab[a, 6]), T0)
-        cab_out[a, 0], cab_out[a, 1], cab_out[a, 2], cab_out[a, 3] = T0, path, disp, stretch
-        if mode == 1:
-            k = (Los + rest) / EA
-            u, g = k * T0, disp - disp_set[a]
-            res[3 * ncall + a] = u + g - math.sqrt(u * u + g * g + 2.0 * FB_EPS * FB_EPS)
-    # ---- loads on each element from its distal free body (M7, M8)
-    for j in range(ncall):
-        f = int(cl[j, 4])
-        tx, tz = kin[j, 3], kin[j, 4]
-        Fx, Fz, My = 0.0, 0.0, 0.0
-        for a in range(n_cab):
-            if f < int(cab[a, 3]):
-                T = tsp[a, f]
-                gx, gz = T * span[a, f, 3], T * span[a, f, 4]
-                Fx += gx
-                Fz += gz
-                My += moment_y(span[a, f, 5] - tx, span[a, f, 6] - tz, gx, gz)
-        for k in range(body.shape[0]):
-            if body[k] > j:
-                Fx += Fc[k, 0]
-                Fz += Fc[k, 2]
-                My += moment_y(pc[k, 0] - tx, pc[k, 2] - tz, Fc[k, 0], Fc[k, 2])
-        eload[j, 0], eload[j, 1], eload[j, 2] = Fx, Fz, My
-    # ---- gravity, tip wrench, disk-normal convention: distal sums per element
-    # (``xl`` None: numba compiles this function without the branch, so the plain chain pays
-    # nothing for it)
-    if xl is not None:
-        if extra:
-            extra_loads(ncall, cl, fidx, ch_len, cab, kin, span, tsp, opts, bod, tipw, xl, ext_out)
-            for j in range(ncall):
-                eload[j, 0] += xl[j, 0]
-                eload[j, 1] += xl[j, 1]
-                eload[j, 2] += xl[j, 2] - moment_y(kin[j, 3], kin[j, 4], xl[j, 0], xl[j, 1])
-    # ---- BCM residual of each element under its loads, in its base frame (B5)
-    for j in range(ncall):
-        f = int(cl[j, 4])
-        Fx, Fz, My = eload[j, 0], eload[j, 1], eload[j, 2]
-        c, sn = kin[j, 6], kin[j, 7]
-        Fr, Fa = c * Fx - sn * Fz, sn * Fx + c * Fz
-        eload[j, 0], eload[j, 1] = Fr, Fa
-        L, I, As = cl[j, 0], cl[j, 2], cl[j, 3]
-        bend = kin[fidx[f, 1], 5] - kin[fidx[f, 0], 2]
-        EI = modulus(E_A, E_M, xi_table, bend) * I
-        r0, r1, r2 = bcm_residual(
-            x[3 * j], x[3 * j + 1], x[3 * j + 2], Fr * L * L / EI, My * L / EI, Fa * L * L / EI, I / (As * L * L)
-        )
-        res[3 * j], res[3 * j + 1], res[3 * j + 2] = r0, r1, r2
-
-
-@njit(cache=True)
-def _norm_inf(v: FloatArray, n: int) -> float:
-    m = 0.0
-    for i in range(n):
-        a = abs(v[i])
-        if not a < 1e300:  # NaN or inf
-            return np.inf
-        if a > m:
-            m = a
-    return m
-
-
-@njit(cache=True)
-def _lu_factor(J: FloatArray, n: int, piv: IntArray) -> bool:
-    """In-place LU with partial pivoting of ``J[:n, :n]``.  Returns False if singular."""
-    for k in range(n):
-        p = k
-        amax = abs(J[k, k])
-        for i in range(k + 1, n):
-            if abs(J[i, k]) > amax:
-                amax = abs(J[i, k])
-                p = i
-        if amax < 1e-300:
-            return False
-        piv[k] = p
-        if p != k:
-            for c in range(n):
-                tmp = J[k, c]
-                J[k, c] = J[p, c]
-                J[p, c] = tmp
-        inv = 1.0 / J[k, k]
-        for i in range(k + 1, n):
-            J[i, k] *= inv
-            lik = J[i, k]
-            if lik != 0.0:
-                for c in range(k + 1, n):
-                    J[i, c] -= lik * J[k, c]
-    return True
-
-
-@njit(cache=True)
-def _lu_solve(J: FloatArray, n: int, piv: IntArray, b: FloatArray) -> None:
-    for k in range(n):
-        p = piv[k]
-        if p != k:
-            tmp = b[k]
-            b[k] = b[p]
-            b[p] = tmp
-    for i in range(n):
-        s = b[i]
-        for c in range(i):
-            s -= J[i, c] * b[c]
-        b[i] = s
-    for i in range(n - 1, -1, -1):
-        s = b[i]
-        for c in range(i + 1, n):
-            s -= J[i, c] * b[c]
-        b[i] = s / J[i, i]
-
-
-@njit(cache=True)
-def _fd_jacobian(
-    x: FloatArray,
-    n: int,
-    mode: int,
-    Jf: FloatArray,
-    r_base: FloatArray,
-    r_tmp: FloatArray,
-    ncall: int,
-    cl: FloatArray,
-    fidx: IntArray,
-    n_flex: int,
-    ch_len: FloatArray,
-    cab: FloatArray,
-    c_mu: FloatArray,
-    c_comp: FloatArray,
-    xi_table: FloatArray,
-    E_A: float,
-    E_M: float,
-    T_meas: FloatArray,
-    eta: FloatArray,
-    Fc: FloatArray,
-    body: IntArray,
-    zl: FloatArray,
-    crad: FloatArray,
-    side: FloatArray,
-    disp_set: FloatArray,
-    opts: FloatArray,
-    bod: FloatArray,
-    tipw: FloatArray,
-    extra: bool,
-    kin: FloatArray,
-    span: FloatArray,
-    tch: FloatArray,
-    tsp: FloatArray,
-    pc: FloatArray,
-    cab_out: FloatArray,
-    eload: FloatArray,
-    xl: FloatArray | None,
-    ext_out: FloatArray,
-) -> None:
-    """Forward-difference Jacobian of the residual at ``x`` into ``Jf`` (``r_base`` = R(x))."""
-    for c in range(n):
-        h = 1e-7 * max(1.0, abs(x[c]))
-        xc = x[c]
-        x[c] = xc + h
-        residual(
-            x,
-            mode,
-            ncall,
-            cl,
-            fidx,
-            n_flex,
-            ch_len,
-            cab,
-            c_mu,
-            c_comp,
-            xi_table,
-            E_A,
-            E_M,
-            T_meas,
-            eta,
-            Fc,
-            body,
-            zl,
-            crad,
-            side,
-            disp_set,
-            opts,
-            bod,
-            tipw,
-            extra,
-            r_tmp,
-            kin,
-            span,
-            tch,
-            tsp,
-            pc,
-            cab_out,
-            eload,
-            xl,
-            ext_out,
-        )
-        x[c] = xc
-        for i in range(n):
-            Jf[i, c] = (r_tmp[i] - r_base[i]) / h
-
-
-@njit(cache=True)
-def _factor(Jf: FloatArray, LU: FloatArray, piv: IntArray, n: int) -> bool:
-    for i in range(n):
-        for c in range(n):
-            LU[i, c] = Jf[i, c]
-    return _lu_factor(LU, n, piv)
-
-
-@njit(cache=True)
-def solve_one(
-    x: FloatArray,
-    n: int,
-    mode: int,
-    tol: float,
-    maxit: int,
-    Jf: FloatArray,
-    LU: FloatArray,
-    piv: IntArray,
-    have_jac: bool,
-    ncall: int,
-    cl: FloatArray,
-    fidx: IntArray,
-    n_flex: int,
-    ch_len: FloatArray,
-    cab: FloatArray,
-    c_mu: FloatArray,
-    c_comp: FloatArray,
-    xi_table: FloatArray,
-    E_A: float,
-    E_M: float,
-    T_meas: FloatArray,
-    eta: FloatArray,
-    Fc: FloatArray,
-    body: IntArray,
-    zl: FloatArray,
-    crad: FloatArray,
-    side: FloatArray,
-    disp_set: FloatArray,
-    opts: FloatArray,
-    bod: FloatArray,
-    tipw: FloatArray,
-    extra: bool,
-    res: FloatArray,
-    kin: FloatArray,
-    span: FloatArray,
-    tch: FloatArray,
-    tsp: FloatArray,
-    pc: FloatArray,
-    cab_out: FloatArray,
-    eload: FloatArray,
-    xl: FloatArray | None,
-    ext_out: FloatArray,
-    work: FloatArray,
-) -> tuple[int, int, float, int, bool]:
-    """Damped quasi-Newton solve of the chain residual from the initial guess ``x``.
-
-    ``Jf`` holds a Jacobian and ``LU``/``piv`` its factorisation; with ``have_jac`` they are
-    reused (from the previous solve or batch entry).  Steps use the current factorisation
-    (chord); when the residual falls by less than a factor 5 the Jacobian gets a Broyden
-    rank-one update, and a failed line search brings a fresh forward-difference Jacobian.
-    Returns ``(status, iterations, residual_inf_norm, jacobian_evaluations, jacobian_valid)``;
-    ``x`` and the work arrays hold the final iterate, ``Jf``/``LU`` the last Jacobian (valid if
-    ``jacobian_valid``).
-    """
-    r_new = work[0]
-    x_new = work[1]
-    dx = work[2]
-    r_tmp = work[3]
-    residual(
-        x,
-        mode,
-        ncall,
-        cl,
-        fidx,
-        n_flex,
-        ch_len,
-        cab,
-        c_mu,
-        c_comp,
-        xi_table,
-        E_A,
-        E_M,
-        T_meas,
-        eta,
-        Fc,
-        body,
-        zl,
-        crad,
-        side,
-        disp_set,
-        opts,
-        bod,
-        tipw,
-        extra,
-        res,
-        kin,
-        span,
-        tch,
-        tsp,
-        pc,
-        cab_out,
-        eload,
-        xl,
-        ext_out,
-    )
-    nr = _norm_inf(res, n)
-    njac = 0
-    it = 0
-    status = MAX_ITER
-    fresh = False
-    while it < maxit:
-        if not nr < 1e300:
-            status = NOT_FINITE
-            break
-        if nr <= tol:
-            status = CONVERGED
-            break
-        it += 1
-        if not have_jac:
-            _fd_jacobian(
-                x,
-                n,
-                mode,
-                Jf,
-                res,
-                r_tmp,
-                ncall,
-                cl,
-                fidx,
-                n_flex,
-                ch_len,
-                cab,
-                c_mu,
-                c_comp,
-                xi_table,
-                E_A,
-                E_M,
-                T_meas,
-                eta,
-                Fc,
-                body,
-                zl,
-                crad,
-                side,
-                disp_set,
-                opts,
-                bod,
-                tipw,
-                extra,
-                kin,
-                span,
-                tch,
-                tsp,
-                pc,
-                cab_out,
-                eload,
-                xl,
-                ext_out,
-            )
-            njac += 1
-            if not _factor(Jf, LU, piv, n):
-                status = NOT_FINITE
-                break
-            have_jac = True
-            fresh = True
-        for i in range(n):
-            dx[i] = -res[i]
-        _lu_solve(LU, n, piv, dx)
-        # limit rotation steps to 0.5 rad
-        smax = 0.0
-        for i in range(3 * ncall):
-            if i % 3 == 1 and abs(dx[i]) > smax:
-                smax = abs(dx[i])
-        alpha = 1.0 if smax <= 0.5 else 0.5 / smax
-        accepted = False
-        nr_new = nr
-        for _ in range(10):
-            for i in range(n):
-                x_new[i] = x[i] + alpha * dx[i]
-            if mode == 1:
-                for a in range(cab.shape[0]):
-                    if x_new[3 * ncall + a] < 0.0:
-                        x_new[3 * ncall + a] = 0.0
-            residual(
-                x_new,
-                mode,
-                ncall,
-                cl,
-                fidx,
-                n_flex,
-                ch_len,
-                cab,
-                c_mu,
-                c_comp,
-                xi_table,
-                E_A,
-                E_M,
-                T_meas,
-                eta,
-                Fc,
-                body,
-                zl,
-                crad,
-                side,
-                disp_set,
-                opts,
-                bod,
-                tipw,
-                extra,
-                r_new,
-                kin,
-                span,
-                tch,
-                tsp,
-                pc,
-                cab_out,
-                eload,
-                xl,
-                ext_out,
-            )
-            nr_new = _norm_inf(r_new, n)
-            if nr_new < (1.0 - 1e-4 * alpha) * nr or nr_new <= tol:
-                accepted = True
-                break
-            alpha *= 0.5
-        if not accepted:
-            # outputs must describe x again
-            residual(
-                x,
-                mode,
-                ncall,
-                cl,
-                fidx,
-                n_flex,
-                ch_len,
-                cab,
-                c_mu,
-                c_comp,
-                xi_table,
-                E_A,
-                E_M,
-                T_meas,
-                eta,
-                Fc,
-                body,
-                zl,
-                crad,
-                side,
-                disp_set,
-                opts,
-                bod,
-                tipw,
-                extra,
-                res,
-                kin,
-                span,
-                tch,
-                tsp,
-                pc,
-                cab_out,
-                eload,
-                xl,
-                ext_out,
-            )
-            if fresh:
-                status = LINE_SEARCH
-                break
-            have_jac = False
-            continue
-        slow = nr_new > 0.2 * nr
-        if slow and nr_new > tol:
-            # Broyden update: Jf += (dr - Jf s) s^T / (s^T s), s = x_new - x
-            ss = 0.0
-            for i in range(n):
-                dx[i] = x_new[i] - x[i]
-                ss += dx[i] * dx[i]
-            if ss > 0.0:
-                for i in range(n):
-                    acc = r_new[i] - res[i]
-                    for c in range(n):
-                        acc -= Jf[i, c] * dx[c]
-                    acc /= ss
-                    for c in range(n):
-                        Jf[i, c] += acc * dx[c]
-                if not _factor(Jf, LU, piv, n):
-                    have_jac = False
-        for i in range(n):
-            x[i] = x_new[i]
-            res[i] = r_new[i]
-        nr = nr_new
-        fresh = False
-    if status == MAX_ITER and nr <= tol:
-        status = CONVERGED
-    return status, it, nr, njac, have_jac
-
-
-@njit(cache=True)
-def bcm_range_ok(x: FloatArray, ncall: int) -> bool:
-    """True if every element stays within the BCM's accurate range |y| <= Y_VALID."""
-    for j in range(ncall):
-        if abs(x[3 * j]) > Y_VALID:
-            return False
-    return True
-
-
-@njit(cache=True)
 def solve_batch(
-    mode: int,
-    el: FloatArray,
-    n_el: int,
-    n_flex: int,
-    tip_length: float,
-    ch_len: FloatArray,
-    cab: FloatArray,
-    c_mu: FloatArray,
-    c_comp: FloatArray,
-    xi_table: FloatArray,
-    E_A: float,
-    E_M: float,
-    bod: FloatArray,
-    opts: FloatArray,
-    T_meas: FloatArray,
-    eta: FloatArray,
-    Fc: FloatArray,
-    s_c: FloatArray,
-    contact_on: BoolArray,
-    side: FloatArray,
-    disp_set: FloatArray,
-    tip_wrench: FloatArray,
+    design: DesignArrays,
+    loads: BatchLoads,
+    warm: WarmStarts,
+    jac: JacobianCache,
+    out: BatchOutputs,
     xl: FloatArray | None,
-    q_warm: FloatArray,
-    x_warm: FloatArray,
-    sig_warm: IntArray,
-    tol: float,
-    maxit: int,
-    reuse_jacobian: bool,
-    exit_dir: FloatArray,
-    R_sb: FloatArray,
-    p_sb: FloatArray,
-    Jf: FloatArray,
-    LU: FloatArray,
-    piv: IntArray,
-    jmeta: IntArray,
-    out_q: FloatArray,
-    out_cab: FloatArray,
-    out_tsp: FloatArray,
-    out_pc: FloatArray,
-    out_status: FloatArray,
-    out_x: FloatArray,
-    out_ncall: IntArray,
-    out_body: IntArray,
-    out_zl: FloatArray,
-    out_w: FloatArray,
-    out_sig: IntArray,
-    out_tip: FloatArray,
-    shift_warm: bool,
+    settings: SolveSettings,
 ) -> None:
     """Solve a batch of chain states with up to K simultaneous contacts.
+
+    ``design`` the model's arrays (:class:`~._design_arrays.DesignArrays`), ``loads``
+    (:class:`~._batch_arrays.BatchLoads`), ``warm`` (:class:`~._batch_arrays.WarmStarts`),
+    ``jac`` the Jacobians kept across calls (:class:`~._batch_arrays.JacobianCache`), ``out``
+    the buffers written (:class:`~._batch_arrays.BatchOutputs`), ``settings``
+    (:class:`~._batch_arrays.SolveSettings`); in the kernel's own names:
 
     Inputs per entry ``b``: ``T_meas[b]`` (n_cab) [N] (force mode) or initial tension guess
     (displacement mode), ``eta[b]`` (n_cab), ``Fc[b]`` (K, 3) [N, base frame], ``s_c[b]`` (K)
@@ -832,6 +87,68 @@ def solve_batch(
     the tip wrench, the weights and (with the in-plane disk-normal convention) the removed
     disk-normal forces, all of which the base carries.
     """
+    # numba types a NamedTuple argument by its fingerprint, array by array, on every call, and a
+    # bare array by its fast path: the compiled kernel takes the containers' fields flat, in their
+    # order (tests/test_chain.py checks the order)
+    fields = (*design, *loads, *warm, *jac, *out, xl, *settings)
+    _solve_batch_fields(*fields)
+
+
+@njit(cache=True)
+def _solve_batch_fields(
+    el: FloatArray,
+    ch_len: FloatArray,
+    cab: FloatArray,
+    c_mu: FloatArray,
+    c_comp: FloatArray,
+    exit_dir: FloatArray,
+    xi_table: FloatArray,
+    bod: FloatArray,
+    opts: FloatArray,
+    R_sb: FloatArray,
+    p_sb: FloatArray,
+    rest_path: FloatArray,
+    n_el: int,
+    n_flex: int,
+    tip_length: float,
+    E_A: float,
+    E_M: float,
+    T_meas: FloatArray,
+    eta: FloatArray,
+    Fc: FloatArray,
+    s_c: FloatArray,
+    contact_on: BoolArray,
+    side: FloatArray,
+    disp_set: FloatArray,
+    tip_wrench: FloatArray,
+    q_warm: FloatArray,
+    x_warm: FloatArray,
+    sig_warm: IntArray,
+    Jf: FloatArray,
+    LU: FloatArray,
+    piv: IntArray,
+    jmeta: IntArray,
+    out_q: FloatArray,
+    out_cab: FloatArray,
+    out_tsp: FloatArray,
+    out_pc: FloatArray,
+    out_status: FloatArray,
+    out_x: FloatArray,
+    out_ncall: IntArray,
+    out_body: IntArray,
+    out_zl: FloatArray,
+    out_w: FloatArray,
+    out_sig: IntArray,
+    out_tip: FloatArray,
+    xl: FloatArray | None,
+    mode: int,
+    tol: float,
+    maxit: int,
+    reuse_jacobian: bool,
+    shift_warm: bool,
+) -> None:
+    """:func:`solve_batch` on the fields of its containers (``DesignArrays``, ``BatchLoads``,
+    ``WarmStarts``, ``JacobianCache``, ``BatchOutputs``, ``xl``, ``SolveSettings``), in their order."""
     n_cab = cab.shape[0]
     K = s_c.shape[1]
     nmax = 3 * (n_el + K) + n_cab
@@ -1027,47 +344,3 @@ def solve_batch(
         out_w[b, 3] += p_sb[1] * out_w[b, 2] - p_sb[2] * out_w[b, 1]
         out_w[b, 4] += p_sb[2] * out_w[b, 0] - p_sb[0] * out_w[b, 2]
         out_w[b, 5] += p_sb[0] * out_w[b, 1] - p_sb[1] * out_w[b, 0]
-
-
-@njit(cache=True)
-def check_inputs(
-    first: FloatArray,
-    F: FloatArray,
-    s_c: FloatArray,
-    eta: FloatArray,
-    side: FloatArray,
-    warm: FloatArray,
-    length: float,
-    max_force: float,
-) -> tuple[int, int, int, int]:
-    """Validate a batch in one pass.  Returns ``(code, b, c, k)``: 0 if fine, else which check
-    failed, in batch entry ``b``, contact ``c``, component ``k``.
-
-    Codes: 1 first input not finite, 2 force not finite, 3 |force| > max_force, 4 s_c not finite
-    or outside [0, length], 5 eta not finite or outside [-1, 1], 6 side not +-1, 7 warm start
-    not finite.
-    """
-    B = first.shape[0]
-    for b in range(B):
-        for k in range(first.shape[1]):
-            if not np.isfinite(first[b, k]):
-                return 1, b, 0, k
-        for c in range(F.shape[1]):
-            for k in range(3):
-                v = F[b, c, k]
-                if not np.isfinite(v):
-                    return 2, b, c, k
-                if abs(v) > max_force:
-                    return 3, b, c, k
-            if not (s_c[b, c] >= 0.0 and s_c[b, c] <= length):
-                return 4, b, c, 0
-            if side[b, c] != 1.0 and side[b, c] != -1.0:
-                return 6, b, c, 0
-        for k in range(eta.shape[1]):
-            if not (eta[b, k] >= -1.0 and eta[b, k] <= 1.0):
-                return 5, b, 0, k
-        for j in range(warm.shape[1]):
-            for k in range(3):
-                if not np.isfinite(warm[b, j, k]):
-                    return 7, b, 0, j
-    return 0, 0, 0, 0
