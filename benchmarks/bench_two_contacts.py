@@ -5,7 +5,7 @@ For every scenario, ``--draws N`` members of its ``[exact.ensemble]`` are drawn 
 (rig conventions as ``bench accuracy --physics exact``: :func:`bench_accuracy_exact.rig_corrected`)
 and the two-contact detector (:mod:`bayes_proprio.models.multicontact`) is run on the online
 filter's inputs (:func:`replay`: the filter's block means, decoupling, slack rule and contact
-test, without the filter itself, which costs ~5x the detector on these 1.6 kHz streams).  Every
+test, without the filter itself, which costs several times the detector on these 1.6 kHz streams).  Every
 update (a row of the filter's estimates) carries the last window's statistics: the increment
 test's ``d^2`` (:mod:`bayes_proprio.models.increment`) where it decided (an anchor existed), the
 window GLR's ``Lambda`` where it did (a contact's first window).

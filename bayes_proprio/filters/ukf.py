@@ -170,10 +170,9 @@ def extrapolate_beyond_bounds(sigmas: np.ndarray, Z: np.ndarray, lower: np.ndarr
     beyond a bound at the bound.  Where the mean sits at the bound (a sliding cable's ``eta``
     stays at +-1 after it sticks) the point ``x + U_k`` then predicts what the mean does while
     ``x - U_k`` moves, and the unscented mean and the innovation are biased by half of their
-    difference: 25 um in a held contact's predicted displacement, against 8.7 um of noise.
-    The update made up for it by moving ``s_c`` (0.11 mm on a synthetic push, the EKF 0.04),
-    and the NIS monitor read 2.8 per dof where the EKF reads 0.45 (tests/test_filters.py).
-    Through the mean and the partner inside the box, the prediction is continued linearly,
+    difference, which the update makes up for by moving ``s_c`` and which raises the NIS
+    (tests/test_filters.py compares both with the EKF's).  Through the mean and the partner
+    inside the box, the prediction is continued linearly,
 
     .. math::  Z_{x + U_k} \leftarrow 2 Z_x - Z_{x - U_k}
 

@@ -105,8 +105,8 @@ class TwoContactOptions:
         Levenberg-Marquardt iterations per fit.
     identifiable_std_mm : float
         Largest standard deviation of a location [mm] at which both contacts are reported
-        individually (with their covariance; a single contact's own location in one window has
-        about 0.5 mm with the estimator's model-error allowance).
+        individually (with their covariance; docs/two-contacts.md gives the bound a single
+        contact's own location has in one window).
     change_n : float
         Change of the in-plane resultant [N] from the *anchor* (the single contact of the last
         window before the change) that makes the estimate a sequential one: the anchor held as

@@ -112,7 +112,7 @@ class SessionSmoother:
         Keyframes per GTSAM update of the fixed-lag back ends; their Jacobians are solved in
         one batch before it (:mod:`.backends`).  Estimates and marginals are read after each
         update for all states that have at least ``lag_s`` of future data by then (reading
-        several after one update shares iSAM2's cached shortcuts: ~10x cheaper than one per
+        several after one update shares iSAM2's cached shortcuts, cheaper than one read per
         update); the window is ``lag_s + read_every / rate_hz``.
     final_updates : int
         Extra iSAM2 updates without new factors at the end of the session.
