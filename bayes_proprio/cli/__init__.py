@@ -314,7 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=5.0,
         help="with --live: a tension sample this late [ms] is aggregated into the next update "
-        "(counted and reported; default 5)",
+        "(counted and reported; default 5; off for a --twin that is not --realtime)",
     )
     f.add_argument(
         "--publish",

@@ -158,7 +158,9 @@ def _filter_live(args: argparse.Namespace) -> int:
             use_torques=not args.no_torques,
             side=args.side,
             friction_rule=args.friction,
-            max_lag_s=args.max_lag_ms * 1e-3,
+            # an unpaced twin runs as fast as it can: its sample times are not the wall clock's,
+            # so a sample's lateness means nothing there
+            max_lag_s=None if args.twin and not args.realtime else args.max_lag_ms * 1e-3,
         ),
     )
     sinks: list[EstimateSink] = [] if args.quiet else [ConsoleSink()]
