@@ -28,6 +28,8 @@ from .params import ChainParams
 _FixedLoad = tuple[int, float, FloatArray, float]
 #: An obstacle of one solve: (body, axial position [mm], point [mm], stiffness [N/mm], s_c [mm], s_c pinned).
 _ObstacleSlot = tuple[int, float, FloatArray, float, float, bool]
+#: Most substitution sweeps of the friction rows at one trial point (:meth:`_Problem.settle_friction`).
+_SETTLE_SWEEPS = 4
 
 
 @dataclass
@@ -249,12 +251,63 @@ class _Problem:
                 return False
         return True
 
+    def settle_friction(
+        self, u: FloatArray, r: FloatArray, sweeps: int = _SETTLE_SWEEPS
+    ) -> tuple[FloatArray, FloatArray]:
+        """``u`` with its friction states moved onto their Dahl update at ``u``'s shape and tensions.
+
+        The friction rows ``r_z = z - D(z_prev, dx(u))`` are explicit in the other unknowns but
+        for the small dependence of the tensions on ``z`` (through ``exp(-z mu alpha)``, zero
+        when ``mu = 0``).  A Newton step predicts ``z`` from ``dx`` linearised at the current
+        point, but the Dahl law curves on the scale of ``x_ps``: once a step slides an edge by a
+        fair fraction of ``x_ps`` the predicted ``z`` misses its law by ``O((dx / x_ps)^2)``,
+        although the shape is much closer to equilibrium.  Substituting ``z <- D(z_prev, dx(u))``
+        (a nonlinear Gauss-Seidel sweep on the friction rows, repeated while it lowers them, at
+        most ``sweeps`` times; exact in one sweep when ``mu = 0``) removes that miss and leaves
+        Newton the rows it linearises well.
+
+        Parameters
+        ----------
+        u : ndarray, shape (nu,)
+            A trial point; ``r`` its residual (the kernel's outputs must be those of ``u``).
+
+        Returns
+        -------
+        u, r : ndarray, shape (nu,)
+            The settled point and its residual (the kernel's outputs are left at it).
+        """
+        rows = np.concatenate(
+            [np.arange(self.zidx[c], self.zidx[c] + 2 * self.p.anchor[c]) for c in range(self.p.n_cables)]
+        ).astype(np.int64)
+        if rows.size == 0:
+            return u, r
+        cols = [(c, e) for c in range(self.p.n_cables) for e in range(2 * self.p.anchor[c])]
+        ci = np.array([c for c, _ in cols], np.int64)
+        ei = np.array([e for _, e in cols], np.int64)
+        best_u, best_r = u, r
+        for _ in range(sweeps):
+            zr = float(np.max(np.abs(best_r[rows])))
+            if not np.isfinite(zr) or zr == 0.0:
+                break
+            un = best_u.copy()
+            un[rows] = self.out["zd"][ci, ei]
+            rn = self.eval(un)
+            if not (np.all(np.isfinite(rn)) and np.max(np.abs(rn[rows])) < zr):
+                break
+            best_u, best_r = un, rn
+        self.eval(best_u)
+        return best_u, best_r
+
     def newton(
         self, u: FloatArray, tol: float, max_iter: int, J: FloatArray | None = None
     ) -> tuple[FloatArray, float, int, FloatArray]:
         """Newton with a forward-difference Jacobian.  A Jacobian ``J`` of an earlier solve of the
         same structure is reused (chord steps) while each step cuts the residual by 4x; otherwise
-        it is rebuilt at the current point and a backtracking line search guards the step.
+        it is rebuilt at the current point and a backtracking line search on ``max|r|`` guards the
+        step.  A trial point the search would reject is first tried with its friction states
+        settled onto their Dahl law (:meth:`settle_friction`): a step that brings the shape
+        toward equilibrium while sliding edges by a fraction of ``x_ps`` is otherwise cut to
+        a few thousandths and Newton stalls.
 
         Returns ``u``, the residual max-norm, the iteration count and the last Jacobian.
         """
@@ -279,7 +332,14 @@ class _Problem:
                 un = u + step * du
                 rn = self.eval(un)
                 nn = float(np.max(np.abs(rn)))
-                if not fresh or (np.isfinite(nn) and nn < nrm) or step < 1e-3:
+                if not fresh or (np.isfinite(nn) and nn < nrm):
+                    break
+                us, rs = self.settle_friction(un, rn)
+                ns = float(np.max(np.abs(rs)))
+                if np.isfinite(ns) and ns < nrm:
+                    un, rn, nn = us, rs, ns
+                    break
+                if step < 1e-3:
                     break
                 step *= 0.5
             if not fresh and not (np.isfinite(nn) and nn < 0.25 * nrm):
