@@ -9,9 +9,11 @@ sliding toward the motor), the slack flags and the last shape (the warm start). 
    loads, obstacles at their current contact point ``s_c``, bands) and the bodies (a zero-length
    node wherever a load lies inside a flexure);
 2. solves ``r(u) = 0`` (:mod:`._kernel`) by Newton with a forward-difference Jacobian and a
-   backtracking line search, to ``max|r| <= params.tol`` (mm, rad, 1: see the kernel), each
-   edge's Dahl law on a fixed sliding branch (the last step's direction); edges whose solved
-   sliding has the other sign are flipped and the step solved again, until every edge's branch
+   backtracking line search (a rejected trial point is retried with its friction states settled
+   onto their Dahl law: ``_Problem.settle_friction`` in :mod:`.problem`), to
+   ``max|r| <= params.tol`` (mm, rad, 1: see the kernel), each edge's Dahl law on a fixed sliding
+   branch (the last step's direction); edges whose solved sliding has the other sign are
+   flipped and the step solved again, until every edge's branch
    matches its sliding (the law is piecewise smooth, this keeps Newton on smooth pieces);
 3. solves each obstacle's contact point ``s_c`` with the shape (an unknown of the Newton system:
    the foot of the perpendicular from the obstacle to the backbone, ``(o - p(s_c)) . t(s_c) = 0``)
