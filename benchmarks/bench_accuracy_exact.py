@@ -43,6 +43,7 @@ from scipy import stats
 from bayes_proprio.montecarlo import estimator_series, samples_of, score, truth_of
 
 from ._common import emit, machine
+from .exact_rig import rig_corrected
 
 ESTIMATORS = ("baseline", "ukf", "ekf", "smoother")
 QUICK_ESTIMATORS = ("baseline", "ukf", "smoother")
@@ -60,16 +61,6 @@ KEYS = (
     "multi_false_alarm",
 )
 _COVERAGE = ("coverage95", "coverage95_force", "coverage95_s_c")
-
-
-def rig_corrected(res, samples):
-    """Samples on the model's scale: the exact twin's tare and encoder zero undone by the rig
-    conventions it records (:class:`bayes_proprio.models.rig.RigConventions`)."""
-    from bayes_proprio.mechanics.chain import ChainModel
-    from bayes_proprio.models.rig import RigConventions
-
-    rig = RigConventions.from_calibration(ChainModel(res.design), res.rig_calibration(), where=res.scenario.name)
-    return list(rig.samples(samples))
 
 
 def _multi(series, res) -> dict[str, float]:

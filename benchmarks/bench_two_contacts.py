@@ -2,7 +2,7 @@
 
 For every scenario, ``--draws N`` members of its ``[exact.ensemble]`` are drawn with root seed
 ``--seed`` (:func:`bayes_proprio.twin.ensemble.draw_members`), simulated on the exact twin
-(rig conventions as ``bench accuracy --physics exact``: :func:`bench_accuracy_exact.rig_corrected`)
+(rig conventions as ``bench accuracy --physics exact``: :func:`exact_rig.rig_corrected`)
 and the two-contact detector (:mod:`bayes_proprio.models.multicontact`) is run on the online
 filter's inputs (:func:`replay`: the filter's block means, decoupling, slack rule and contact
 test, without the filter itself, which costs several times the detector on these 1.6 kHz streams).  Every
@@ -42,7 +42,7 @@ import numpy as np
 from bayes_proprio import GRAM_FORCE_N
 
 from ._common import emit, machine
-from .bench_accuracy_exact import rig_corrected
+from .exact_rig import rig_corrected
 
 SINGLE = (
     "passive_contact",

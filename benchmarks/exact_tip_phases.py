@@ -25,7 +25,7 @@ from bayes_proprio.twin import load_scenario
 from bayes_proprio.twin.ensemble import draw_members
 from bayes_proprio.twin.exact import simulate_exact
 
-from .bench_accuracy_exact import rig_corrected
+from .exact_rig import rig_corrected
 
 ESTIMATORS = ("ukf", "smoother")
 
