@@ -48,6 +48,7 @@ from ..errors import InputError
 from ..models.rig import session_gravity
 from ..samples import SampleFlag, Stream
 from ..twin.friction import eta_history
+from .poses import StaticPose, eta_at, static_poses
 from .quantisation import hold_shifts
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -124,31 +125,6 @@ class TipRows:
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
-
-
-@dataclass(frozen=True)
-class StaticPose:
-    """One static pose: the means over a still interval ``[t0, t1]`` [s].
-
-    Attributes
-    ----------
-    t0, t1 : float [s]
-    tensions : (n_cab,) [N]
-    displacements : (n_cab,) [mm]
-    wrench : (6,) [N, N*mm], sensor frame
-    wrench_sem : (6,)  standard error of the mean wrench
-    eta : (n_cab,)  friction state (NaN unknown)
-    n : int  wrench samples averaged
-    """
-
-    t0: float
-    t1: float
-    tensions: np.ndarray
-    displacements: np.ndarray
-    wrench: np.ndarray
-    wrench_sem: np.ndarray
-    eta: np.ndarray
-    n: int
 
 
 @dataclass
@@ -364,7 +340,7 @@ def prepare_session(
 
     # friction state from the full-rate displacement history
     eta_full = eta_history(vD, settle_mm, 0.0)
-    eta = _eta_at(tD, eta_full, t, h)
+    eta = eta_at(tD, eta_full, t, h)
 
     # still intervals: the total travel of every cable within +-static_s/2 stays below the tolerance
     travel = np.vstack([np.zeros((1, nc)), np.cumsum(np.abs(np.diff(vD, axis=0)), axis=0)])
@@ -372,7 +348,7 @@ def prepare_session(
     tr = np.column_stack([np.interp(t + hs, tD, travel[:, a]) - np.interp(t - hs, tD, travel[:, a]) for a in range(nc)])
     inside = (t - hs >= tD[0]) & (t + hs <= tD[-1])
     static = inside & np.all(tr < static_tol_mm, axis=1)
-    poses = _static_poses(t, static, T, D, eta, tW, vW, hs)
+    poses = static_poses(t, static, T, D, eta, tW, vW, hs)
     notes: list[str] = []
     if dequantise and poses:
         res = (streams[Stream.TENSION].meta or {}).get("resolution") if Stream.TENSION in streams else None
@@ -407,7 +383,7 @@ def prepare_session(
         good = (nTT > 0) & (nDD > 0)
         tq = tq[good]
         pose = np.column_stack([vP[inside][good, 0], vP[inside][good, 2], ph[inside][good]])
-        tip = TipRows(tq, pose, TT[good], DD[good], _eta_at(tD, eta_full, tq, h)) if len(tq) else None
+        tip = TipRows(tq, pose, TT[good], DD[good], eta_at(tD, eta_full, tq, h)) if len(tq) else None
         meta = streams[Stream.TIP_POSE].meta if Stream.TIP_POSE in streams else {}
         noise = _meta_noise(meta)
     return CalibrationRun(
@@ -469,55 +445,3 @@ def _meta_noise(meta: dict[str, Any]) -> float:
         return float(v[0]) if v.size and np.isfinite(v[0]) else float("nan")
     except (TypeError, ValueError, AttributeError):
         return float("nan")
-
-
-def _eta_at(tD: np.ndarray, eta_full: np.ndarray, tq: np.ndarray, h: float) -> np.ndarray:
-    """Known friction state at the windows ``[tq - h, tq + h)``: the value where it is saturated at
-    +-1 at both window ends and at the sample before the window, NaN elsewhere."""
-    i0 = np.clip(np.searchsorted(tD, tq - h, side="right") - 1, 0, len(tD) - 1)
-    i1 = np.clip(np.searchsorted(tD, tq + h, side="left"), 0, len(tD) - 1)
-    e0, e1 = eta_full[i0], eta_full[i1]
-    known = (np.abs(e0) == 1.0) & (e0 == e1)
-    # a reversal inside the window shows as a sign change between the window's samples
-    cs = np.vstack([np.zeros((1, eta_full.shape[1])), np.cumsum(np.abs(eta_full) < 1.0, axis=0)])
-    unsat = cs[i1 + 1] - cs[i0] > 0
-    known &= ~unsat
-    return np.where(known, e0, np.nan)
-
-
-def _static_poses(
-    t: np.ndarray,
-    static: np.ndarray,
-    T: np.ndarray,
-    D: np.ndarray,
-    eta: np.ndarray,
-    tW: np.ndarray,
-    vW: np.ndarray,
-    hs: float,
-) -> list[StaticPose]:
-    """One :class:`StaticPose` per run of static grid rows (each row still over +-``hs``)."""
-    poses: list[StaticPose] = []
-    if not np.any(static) or len(tW) == 0:
-        return poses
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], static.astype(int), [0]])))
-    for a, b in zip(edges[::2], edges[1::2]):
-        ta, tb = t[a] - hs, t[b - 1] + hs
-        lo, hi = np.searchsorted(tW, ta), np.searchsorted(tW, tb)
-        if hi - lo < 2:
-            continue
-        w = vW[lo:hi]
-        e = eta[a:b]
-        e_pose = np.where(np.all(e == e[:1], axis=0), e[0], np.nan)
-        poses.append(
-            StaticPose(
-                float(ta),
-                float(tb),
-                T[a:b].mean(axis=0),
-                D[a:b].mean(axis=0),
-                w.mean(axis=0),
-                w.std(axis=0, ddof=1) / math.sqrt(hi - lo),
-                e_pose,
-                int(hi - lo),
-            )
-        )
-    return poses
