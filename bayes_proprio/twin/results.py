@@ -241,26 +241,8 @@ class SimResult:
         }
 
     def write(self, path: str | Path, overwrite: bool = False) -> Path:
-        """Write the session file: streams, ground truth and the twin's metadata.
-
-        See :func:`write_session`.
-
-        Parameters
-        ----------
-        path : str or Path
-            File to create.
-        overwrite : bool
-            Replace an existing file.
-
-        Returns
-        -------
-        Path
-
-        Raises
-        ------
-        SessionError
-            The session package is missing or the file cannot be written.
-        """
+        """Write the session file: streams, ground truth and the twin's metadata
+        (:func:`write_session`, whose parameters, return value and errors these are)."""
         return write_session(self, path, overwrite=overwrite)
 
 
